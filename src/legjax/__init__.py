@@ -1,0 +1,30 @@
+"""legjax: a differentiable JAX simulator of force/position control of a constrained two-link leg.
+
+It reproduces and extends "Enhanced Tracking in Legged Robots through Model Reduction and Hybrid
+Control Techniques" (MDPI, 2024): MPC, SMC, LADRC-SMC and LADRC-SMC with a Smith predictor.
+The library computes in whatever precision JAX is configured for; enable float64 with
+``jax.config.update("jax_enable_x64", True)`` (the command-line tools do).
+"""
+
+from legjax.config import (
+    PAPER_NAMES,
+    SCHEMES,
+    Config,
+    Params,
+    default_params,
+    gain_names,
+    gains_from_dict,
+    gains_to_dict,
+    table2_gains,
+    validate,
+)
+from legjax.controllers import LADRCSMCGains, MPCGains, SMCGains, mpc_gains_from_horizon
+from legjax.disturbance import DISTURBANCES, DisturbanceParams
+from legjax.metrics import compute_metrics, metrics_to_json
+from legjax.plant import PlantParams
+from legjax.reference import ReferenceParams
+from legjax.rollout import Trajectory, rollout
+from legjax.run import Run, configure, run
+from legjax.sensor import SensorParams
+
+__version__ = "0.1.0"

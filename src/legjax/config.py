@@ -1,0 +1,340 @@
+"""What a rollout is: the static `Config` (shapes, modes, step counts) and the traced `Params`.
+
+Following MJX's rule, everything that may change without recompiling is a `jax.Array` leaf of
+`Params` (gains, plant parameters, delays in seconds, disturbance amplitudes, initial state);
+the scheme, LADRC order N, dt, the number of steps and buffer lengths live in `Config`.
+Both are checked here, before anything is traced, and every error names the value and what is
+allowed.
+"""
+
+import dataclasses
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from legjax.controllers.ladrc import LADRCSMCGains, table2_ladrc_smc
+from legjax.controllers.mpc import MPCGains, table2_mpc
+from legjax.controllers.smc import SMCGains, table2_smc
+from legjax.controllers.smith_predictor import PREDICTORS
+from legjax.discretize import DISCRETIZATIONS
+from legjax.disturbance import DISTURBANCES, DisturbanceParams, default_disturbance
+from legjax.plant import PlantParams, default_plant
+from legjax.reference import ReferenceParams, default_reference
+from legjax.sensor import SensorParams, default_sensor
+
+SCHEMES = ("mpc", "smc", "ladrc", "ladrc4", "sp")
+PAPER_NAMES = {
+    "mpc": "MPC (Eqs. 13-17)",
+    "smc": "SMC (Eqs. 18-19)",
+    "ladrc": "LADRC-SMC, N = 2 (Eq. 28)",
+    "ladrc4": "LADRC-SMC, N = 4, sensor + delay, no predictor (Eq. 31, CE)",
+    "sp": "LADRC-SMC-SP (Eq. 31, CD)",
+}
+LADRC_SCHEMES = ("ladrc", "ladrc4", "sp")
+SMC_REFERENCES = ("setpoint", "feedforward")
+_DELAY_SCHEMES = ("ladrc4", "sp")  # the paper's third group: sensor, 2 s delay, saturation
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Static description of a rollout. Fields left as None take the scheme's paper defaults.
+
+    scheme: one of SCHEMES.
+    disturbance: 'none' | 'step' | 'uniform' | 'pulse'.
+    T, dt: horizon and step (s); T must be a whole number of steps.
+    saturation: clip joint torques at ±torque_limit (default: on for ladrc4 and sp).
+    predictor: 'oracle' | 'model' Smith predictor (sp only).
+    order: LADRC order N (default 2 for ladrc, 4 for ladrc4 and sp).
+    sensor: S(s) of Eq. (30) in the outer measurement path (default: on for ladrc4 and sp).
+    max_delay: capacity (s) of the sensor and predictor delay lines; delays up to it can be swept
+      without recompiling (default 2.0 for ladrc4 and sp, else 0: no delay line).
+    max_control_delay: capacity (s) of the control delay line between LADRC and SMC (default 0).
+    leso: LESO discretisation, 'zoh' (exact) or 'euler'.
+    smc_reference: how the SMC treats the LADRC's command θ1d*: 'setpoint' (θ̇1d* = θ̈1d* = 0)
+      or 'feedforward' (the outer reference's analytic derivatives).
+    s_min: regular set |sin θ1| ≥ s_min for the force metrics (MODEL.md §3).
+    """
+
+    scheme: str
+    disturbance: str = "uniform"
+    T: float = 30.0
+    dt: float = 1e-3
+    saturation: bool | None = None
+    predictor: str = "oracle"
+    order: int | None = None
+    sensor: bool | None = None
+    max_delay: float | None = None
+    max_control_delay: float = 0.0
+    leso: str = "zoh"
+    smc_reference: str = "setpoint"
+    s_min: float = 0.05
+
+    def __post_init__(self):
+        _one_of("scheme", self.scheme, SCHEMES)
+        _one_of("disturbance", self.disturbance, DISTURBANCES)
+        _one_of("predictor", self.predictor, PREDICTORS)
+        _one_of("leso", self.leso, DISCRETIZATIONS)
+        _one_of("smc_reference", self.smc_reference, SMC_REFERENCES)
+        dt, T = _positive_float("dt", self.dt), _positive_float("T", self.T)
+        if dt > T:
+            raise ValueError(f"dt={dt!r} must not exceed T={T!r}")
+        steps = T / dt
+        if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
+            raise ValueError(f"T={T!r} is not a whole number of steps of dt={dt!r} (T/dt = {steps!r})")
+        delayed = self.scheme in _DELAY_SCHEMES
+        defaults = {
+            "saturation": delayed,
+            "sensor": delayed,
+            "order": 2 if self.scheme == "ladrc" else 4,
+            "max_delay": 2.0 if delayed else 0.0,
+        }
+        for name, value in defaults.items():
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, value)
+        for name in ("saturation", "sensor"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"{name}={getattr(self, name)!r} must be True or False")
+        order = self.order
+        if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or not 1 <= order <= 8:
+            raise ValueError(f"order={order!r} must be an integer LADRC order N in 1..8")
+        if self.scheme not in LADRC_SCHEMES and order != 4:
+            raise ValueError(f"order={order!r} applies only to the LADRC schemes {LADRC_SCHEMES}")
+        for name in ("max_delay", "max_control_delay"):
+            _nonnegative_float(name, getattr(self, name))
+        if self.scheme not in LADRC_SCHEMES and (self.max_delay > 0 or self.max_control_delay > 0 or self.sensor):
+            raise ValueError(
+                f"scheme={self.scheme!r} feeds back the undelayed joint state: it has no sensor or delay "
+                f"path (max_delay, max_control_delay and sensor apply to {LADRC_SCHEMES})"
+            )
+        if self.scheme != "sp" and self.predictor != "oracle":
+            raise ValueError(f"predictor={self.predictor!r} applies only to scheme 'sp'")
+        s_min = _nonnegative_float("s_min", self.s_min)
+        if s_min >= 1.0:
+            raise ValueError(f"s_min={s_min!r} must be in [0, 1)")
+
+    @property
+    def n_steps(self) -> int:
+        return round(self.T / self.dt)
+
+
+class Params(NamedTuple):
+    """Every traced input of a rollout; each field is an array leaf (or a NamedTuple of them).
+
+    gains: MPCGains | SMCGains | LADRCSMCGains, per scheme.
+    plant: the simulated (true) leg. nominal: the leg the controllers and the predictor assume.
+    x0: (2,) initial (θ1, θ̇1), rad and rad/s.
+    reference, disturbance: see their modules.
+    sensor: the real sensor S; predictor_sensor: the predictor's model S'.
+    sensor_delay (D^s), predictor_delay (D'^s), control_delay (D^c): seconds.
+    torque_limit: motor saturation (N·m).
+    """
+
+    gains: Any
+    plant: PlantParams
+    nominal: PlantParams
+    x0: jax.Array
+    reference: ReferenceParams
+    disturbance: DisturbanceParams
+    sensor: SensorParams
+    predictor_sensor: SensorParams
+    sensor_delay: jax.Array
+    predictor_delay: jax.Array
+    control_delay: jax.Array
+    torque_limit: jax.Array
+
+
+def table2_gains(scheme: str, order: int | None = None):
+    """The paper's hand-tuned gains (Table 2) for a scheme."""
+    _one_of("scheme", scheme, SCHEMES)
+    if scheme == "mpc":
+        return table2_mpc()
+    if scheme == "smc":
+        return table2_smc()
+    return table2_ladrc_smc(order if order is not None else (2 if scheme == "ladrc" else 4))
+
+
+def default_params(config: Config) -> Params:
+    """Table 2 gains and the MODEL.md defaults for `config`'s scheme."""
+    delay = jnp.asarray(2.0 if config.scheme in _DELAY_SCHEMES else 0.0)
+    return Params(
+        gains=table2_gains(config.scheme, config.order),
+        plant=default_plant(),
+        nominal=default_plant(),
+        x0=jnp.asarray([1.5, 0.0]),
+        reference=default_reference(),
+        disturbance=default_disturbance(),
+        sensor=default_sensor(),
+        predictor_sensor=default_sensor(),
+        sensor_delay=delay,
+        predictor_delay=delay,
+        control_delay=jnp.asarray(0.0),
+        torque_limit=jnp.asarray(200.0),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Gains as plain mappings (gains files, tuning).
+
+_GAIN_TYPES = {"mpc": MPCGains, "smc": SMCGains, "ladrc": LADRCSMCGains, "ladrc4": LADRCSMCGains, "sp": LADRCSMCGains}
+_POSITIVE_GAINS = ("Kp", "Kf", "Delta", "omega_o", "omega_c", "b0", "k1", "k2", "k3")
+
+
+def gain_names(scheme: str) -> tuple[str, ...]:
+    _one_of("scheme", scheme, SCHEMES)
+    return _GAIN_TYPES[scheme]._fields
+
+
+def gains_to_dict(gains) -> dict[str, float | list[float]]:
+    """JSON-ready {name: number or list}."""
+    return {name: np.asarray(value).tolist() for name, value in gains._asdict().items()}
+
+
+def gains_from_dict(scheme: str, values: dict, order: int | None = None):
+    """Build the scheme's gains from a mapping; every name must be present and none unknown."""
+    names = gain_names(scheme)
+    if not isinstance(values, dict):
+        raise ValueError(f"gains must be a mapping of {list(names)}, got {type(values).__name__}")
+    unknown = sorted(set(values) - set(names))
+    missing = [n for n in names if n not in values]
+    if unknown:
+        raise ValueError(f"unknown gain(s) {unknown} for scheme {scheme!r}; allowed: {list(names)}")
+    if missing:
+        raise ValueError(f"missing gain(s) {missing} for scheme {scheme!r}; a gains file gives all of {list(names)}")
+    template = table2_gains(scheme, order)
+    fields = {}
+    for name in names:
+        value = values[name]
+        try:
+            array = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"gain {name}={value!r} is not a number or a list of numbers") from None
+        fields[name] = jnp.asarray(array)
+    gains = type(template)(**fields)
+    _check_gains(scheme, gains, order)
+    return gains
+
+
+# ---------------------------------------------------------------------------------------------
+# Validation
+
+
+def _one_of(name: str, value, allowed):
+    if not isinstance(value, str) or value not in allowed:
+        raise ValueError(f"{name}={value!r} is not one of {list(allowed)}")
+
+
+def _as_float(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name}={value!r} must be a number")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name}={value!r} must be finite")
+    return value
+
+
+def _positive_float(name: str, value) -> float:
+    value = _as_float(name, value)
+    if value <= 0.0:
+        raise ValueError(f"{name}={value!r} must be > 0")
+    return value
+
+
+def _nonnegative_float(name: str, value) -> float:
+    value = _as_float(name, value)
+    if value < 0.0:
+        raise ValueError(f"{name}={value!r} must be ≥ 0")
+    return value
+
+
+def _is_traced(tree) -> bool:
+    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(tree))
+
+
+def _leaf(name: str, value, shape: tuple[int, ...]) -> np.ndarray | None:
+    """Check a leaf's shape; return its concrete value, or None inside a transformation."""
+    if isinstance(value, jax.core.Tracer):
+        if value.shape != shape:
+            raise ValueError(f"{name} has shape {value.shape}, expected {shape}")
+        return None
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}={value!r} is not numeric") from None
+    if array.shape != shape:
+        raise ValueError(f"{name} has shape {array.shape}, expected {shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name}={array.tolist()!r} must be finite (no NaN or Inf)")
+    return array
+
+
+def _check_gains(scheme: str, gains, order: int | None):
+    expected = _GAIN_TYPES[scheme]
+    if not isinstance(gains, expected):
+        raise ValueError(f"gains of type {type(gains).__name__} do not fit scheme {scheme!r}; expected {expected.__name__}")
+    if order is None:
+        order = 2 if scheme == "ladrc" else 4
+    shapes = {"Kp": (2,), "z0": (order + 1,)}
+    for name, value in gains._asdict().items():
+        array = _leaf(f"gain {name}", value, shapes.get(name, ()))
+        if array is not None and name in _POSITIVE_GAINS and np.any(array <= 0.0):
+            raise ValueError(f"gain {name}={array.tolist()!r} must be > 0")
+
+
+def validate(config: Config, params: Params) -> None:
+    """Check `params` against `config`; raises ValueError naming the offending field.
+
+    Inside jit/vmap/grad the values are tracers: shapes are still checked, values are not.
+    """
+    if not isinstance(config, Config):
+        raise ValueError(f"config must be a legjax.Config, got {type(config).__name__}")
+    if not isinstance(params, Params):
+        raise ValueError(f"params must be a legjax.Params, got {type(params).__name__}")
+    _check_gains(config.scheme, params.gains, config.order)
+    for which in ("plant", "nominal"):
+        plant = getattr(params, which)
+        p = _leaf(f"{which}.p", plant.p, (5,))
+        g = _leaf(f"{which}.g", plant.g, ())
+        l = _leaf(f"{which}.l", plant.l, ())
+        if p is not None and np.any(p[:3] <= 0):
+            raise ValueError(f"{which}.p={p.tolist()!r}: inertial parameters p1, p2, p3 must be > 0")
+        if p is not None and p[0] + p[1] <= 2.0 * p[2]:
+            raise ValueError(f"{which}.p={p.tolist()!r} needs p1 + p2 > 2·p3, so that M_L = LᵀML > 0 for every θ")
+        if g is not None and g < 0:
+            raise ValueError(f"{which}.g={float(g)!r} must be ≥ 0")
+        if l is not None and l <= 0:
+            raise ValueError(f"{which}.l={float(l)!r} must be > 0")
+    _leaf("x0", params.x0, (2,))
+    for name in ReferenceParams._fields:
+        _leaf(f"reference.{name}", getattr(params.reference, name), ())
+    _leaf("disturbance.amplitude", params.disturbance.amplitude, (2,))
+    step_time = _leaf("disturbance.step_time", params.disturbance.step_time, ())
+    hold = _leaf("disturbance.hold_time", params.disturbance.hold_time, ())
+    if step_time is not None and step_time < 0:
+        raise ValueError(f"disturbance.step_time={float(step_time)!r} must be ≥ 0")
+    if hold is not None and hold < config.dt:
+        raise ValueError(f"disturbance.hold_time={float(hold)!r} must be at least dt={config.dt!r}")
+    for which in ("sensor", "predictor_sensor"):
+        c = _leaf(f"{which}.c", getattr(params, which).c, (4,))
+        if c is not None and np.any(c <= 0):
+            raise ValueError(f"{which}.c={c.tolist()!r}: the coefficients c1..c4 of Eq. (30) must be > 0")
+    limit = _leaf("torque_limit", params.torque_limit, ())
+    if limit is not None and limit <= 0:
+        raise ValueError(f"torque_limit={float(limit)!r} must be > 0 N·m")
+    capacities = {
+        "sensor_delay": ("max_delay", config.max_delay),
+        "predictor_delay": ("max_delay", config.max_delay),
+        "control_delay": ("max_control_delay", config.max_control_delay),
+    }
+    for name, (cap_name, cap) in capacities.items():
+        value = _leaf(name, getattr(params, name), ())
+        if value is None:
+            continue
+        if value < 0:
+            raise ValueError(f"{name}={float(value)!r} s must be ≥ 0")
+        if value > config.T:
+            raise ValueError(f"{name}={float(value)!r} s is longer than the horizon T={config.T!r} s")
+        if value > cap + 1e-12:
+            raise ValueError(f"{name}={float(value)!r} s exceeds Config.{cap_name}={cap!r} s, the delay line's capacity")

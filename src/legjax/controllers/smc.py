@@ -1,0 +1,50 @@
+"""Sliding-mode force/position control, Eqs. (18)-(19)."""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from legjax.plant import L, ReducedTerms
+
+
+class SMCGains(NamedTuple):
+    """Table 2: K_p = diag(5, 2), K_f = 140, Δ = 0.3."""
+
+    Kp: jax.Array  # (2,) diagonal of K_p (N·m·s/rad)
+    Kf: jax.Array  # force feedback gain (1)
+    Delta: jax.Array  # sliding-surface slope Δ (1/s)
+
+
+def table2_smc() -> SMCGains:
+    return SMCGains(jnp.asarray([5.0, 2.0]), jnp.asarray(140.0), jnp.asarray(0.3))
+
+
+def sliding_surface(e1: jax.Array, de1: jax.Array, Delta: jax.Array) -> jax.Array:
+    """r1 = ė1 + Δ e1, Eq. (18)."""
+    return de1 + Delta * e1
+
+
+def smc_torque(
+    gains: SMCGains,
+    terms: ReducedTerms,
+    theta1_d: jax.Array,
+    dtheta1_d: jax.Array,
+    ddtheta1_d: jax.Array,
+    f_d: jax.Array,
+) -> tuple[jax.Array, jax.Array]:
+    """Eq. (19): τ = M L θ̈r + C L θ̇r + G + K_p L r1 + Jᵀ f†, f† = f_d + K_f (f_d − f).
+
+    terms are the controller's nominal model at the measured (undelayed) joint state. Returns
+    (τ_a, τ_b) with τ = τ_a + τ_b f, so that the force loop can be solved exactly (MODEL.md §2).
+    """
+    dtheta1 = terms.dtheta[0]
+    e1 = theta1_d - terms.theta[0]
+    de1 = dtheta1_d - dtheta1
+    r1 = sliding_surface(e1, de1, gains.Delta)
+    dtheta_r = dtheta1_d + gains.Delta * e1
+    ddtheta_r = ddtheta1_d + gains.Delta * de1
+    Lv = jnp.asarray(L, dtype=terms.M.dtype)
+    # C_1(θ1, θ̇1) θ̇r of Eq. (19) is C(θ, θ̇) L θ̇r: the Coriolis matrix at the actual velocity.
+    tau0 = terms.ML * ddtheta_r + terms.CL * dtheta_r + terms.G + gains.Kp * Lv * r1
+    return tau0 + terms.J * ((1.0 + gains.Kf) * f_d), -gains.Kf * terms.J

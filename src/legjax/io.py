@@ -1,0 +1,97 @@
+"""Files: atomic writes, trajectory archives and gains files. Nothing a user wrote is half-overwritten."""
+
+import contextlib
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from legjax.rollout import Trajectory
+
+NPZ_FIELDS = ("t", "theta", "dtheta", "theta_ref", "f", "f_ref", "tau", "tau_applied", "d", "regular", "theta1_star", "measurement")
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike):
+    """Yield a temporary path beside `path`; on success rename it over `path`, else delete it."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix or ".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def check_output_path(path: str | os.PathLike, suffixes: tuple[str, ...], what: str) -> Path:
+    """Refuse an output path that cannot be written, before any work is done."""
+    path = Path(path)
+    if path.suffix.lower() not in suffixes:
+        raise ValueError(f"{what} path {str(path)!r} must end in one of {list(suffixes)}")
+    if path.is_dir():
+        raise ValueError(f"{what} path {str(path)!r} is a directory")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise ValueError(f"{what} path {str(path)!r}: directory {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise ValueError(f"{what} path {str(path)!r}: directory {str(parent)!r} is not writable")
+    return path
+
+
+def save_trajectory(path: str | os.PathLike, traj: Trajectory, metrics: dict | None = None) -> None:
+    """Write the trajectory's arrays (and the metrics as JSON text under 'metrics') to a .npz."""
+    arrays = {name: np.asarray(getattr(traj, name)) for name in NPZ_FIELDS}
+    arrays["diverged"] = np.asarray(traj.diverged)
+    arrays["t_diverged"] = np.asarray(traj.t_diverged)
+    for name, array in arrays.items():
+        if array.dtype.kind == "f" and not np.all(np.isfinite(array)):
+            raise RuntimeError(f"refusing to write non-finite values in {name!r}")  # a legjax bug
+    if metrics is not None:
+        arrays["metrics"] = np.asarray(json.dumps(metrics))
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+
+
+def write_json(path: str | os.PathLike, obj) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(obj, indent=2) + "\n")
+
+
+def load_gains_file(path: str | os.PathLike, scheme: str) -> dict:
+    """The gains mapping of a JSON gains file.
+
+    Accepted layouts: a flat {name: value} mapping, or an object with a "gains" mapping (as the
+    tuner writes) and optionally "scheme", which must then match.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"gains file {str(path)!r} does not exist or is not a file")
+    try:
+        data = json.loads(path.read_text(), parse_constant=_reject_constant)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, ValueError) as err:
+        raise ValueError(f"gains file {str(path)!r} is not valid JSON: {err}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"gains file {str(path)!r} must hold a JSON object, got {type(data).__name__}")
+    if "gains" in data:
+        file_scheme = data.get("scheme", scheme)
+        if file_scheme != scheme:
+            raise ValueError(f"gains file {str(path)!r} is for scheme {file_scheme!r}, not {scheme!r}")
+        data = data["gains"]
+        if not isinstance(data, dict):
+            raise ValueError(f"gains file {str(path)!r}: 'gains' must be an object")
+    return data
+
+
+def _reject_constant(name: str):
+    raise ValueError(f"{name} is not allowed in a gains file")
+
+
+def finite_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)

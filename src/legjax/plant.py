@@ -1,0 +1,148 @@
+"""The constrained two-link leg: Eq. (3) in the reduced coordinates of Eqs. (4)-(12).
+
+The foot is held on the vertical line x = 0 (Eq. 11), so with equal links the knee follows the hip,
+θ2 = π − 2θ1, and the state is x = (θ1, θ̇1) (rad, rad/s). θ2 and θ̇2 are derived, never integrated,
+so the constraint cannot drift.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+# θ̇ = L θ̇1 (Eq. 12). L is constant on the constraint, so L̇ = 0 in Eq. (5).
+L = (1.0, -2.0)
+
+# Below this |J|² (m²) the force division is regularised (MODEL.md §3); |J| = √5·l·|sin θ1|, so it
+# acts only within |sin θ1| < 1e-6 of the singularity.
+_JJ_EPS = 1e-12
+
+
+class PlantParams(NamedTuple):
+    """Physical parameters of the leg; every field is a leaf (differentiable, vmappable).
+
+    p: (5,) lumped inertial parameters [p1..p5] of Eq. (3) (kg·m²; p4, p5 in kg·m).
+    g: gravitational acceleration (m/s²).
+    l: link length l1 = l2 (m). Equal links are what makes θ2 = π − 2θ1 (Eq. 12).
+    """
+
+    p: jax.Array
+    g: jax.Array
+    l: jax.Array
+
+
+def default_plant() -> PlantParams:
+    """The paper's leg (Section 5): p = [2.35, 0.9, 1, 1.75, 1], g = 9.81, l1 = l2 = 1."""
+    return PlantParams(p=jnp.asarray([2.35, 0.9, 1.0, 1.75, 1.0]), g=jnp.asarray(9.81), l=jnp.asarray(1.0))
+
+
+def knee_angle(theta1: jax.Array) -> jax.Array:
+    """θ2 = π − 2θ1, the constraint Ψ(θ) = 0 of Eq. (11) solved for equal links (rad)."""
+    return jnp.pi - 2.0 * theta1
+
+
+def joint_state(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Full joint angles θ (2,) and velocities θ̇ (2,) from the reduced state x = (θ1, θ̇1)."""
+    theta1, dtheta1 = x[0], x[1]
+    theta = jnp.stack([theta1, knee_angle(theta1)])
+    dtheta = jnp.stack([dtheta1, -2.0 * dtheta1])
+    return theta, dtheta
+
+
+def mass_matrix(plant: PlantParams, theta: jax.Array) -> jax.Array:
+    """M(θ) of Eq. (3), (2, 2)."""
+    p1, p2, p3 = plant.p[0], plant.p[1], plant.p[2]
+    c2 = jnp.cos(theta[1])
+    m12 = p2 + p3 * c2
+    return jnp.stack([jnp.stack([p1 + p2 + 2.0 * p3 * c2, m12]), jnp.stack([m12, p2])])
+
+
+def coriolis_matrix(plant: PlantParams, theta: jax.Array, dtheta: jax.Array) -> jax.Array:
+    """C(θ, θ̇) of Eq. (3), (2, 2)."""
+    h = plant.p[2] * jnp.sin(theta[1])
+    zero = jnp.zeros_like(h)
+    return jnp.stack([jnp.stack([-2.0 * h * dtheta[1], -h * dtheta[1]]), jnp.stack([h * dtheta[0], zero])])
+
+
+def gravity(plant: PlantParams, theta: jax.Array) -> jax.Array:
+    """G(θ) of Eq. (3), (2,) in N·m."""
+    p4, p5 = plant.p[3], plant.p[4]
+    c12 = jnp.cos(theta[0] + theta[1])
+    return jnp.stack([p4 * plant.g * jnp.cos(theta[0]) + p5 * plant.g * c12, p5 * plant.g * c12])
+
+
+def constraint(plant: PlantParams, theta: jax.Array) -> jax.Array:
+    """Ψ(θ) = l1 cos θ1 + l2 cos(θ1 + θ2), the foot's horizontal position (m), Eq. (11)."""
+    return plant.l * jnp.cos(theta[0]) + plant.l * jnp.cos(theta[0] + theta[1])
+
+
+def jacobian(plant: PlantParams, theta: jax.Array) -> jax.Array:
+    """J(θ) = ∂Ψ/∂θ, the (2,) row [−l1 sin θ1 − l2 sin(θ1+θ2), −l2 sin(θ1+θ2)] (m).
+
+    The paper prints the scalar sum of these entries; only the row satisfies J·L = 0 (Property 2).
+    """
+    s12 = jnp.sin(theta[0] + theta[1])
+    return jnp.stack([-plant.l * jnp.sin(theta[0]) - plant.l * s12, -plant.l * s12])
+
+
+class ReducedTerms(NamedTuple):
+    """The pieces of Eq. (3) evaluated on the constraint, shared by the plant and the controllers."""
+
+    theta: jax.Array  # (2,) rad
+    dtheta: jax.Array  # (2,) rad/s
+    M: jax.Array  # (2, 2)
+    ML: jax.Array  # (2,)  M L
+    CL: jax.Array  # (2,)  C L θ̇1 is CL * θ̇1
+    G: jax.Array  # (2,)
+    J: jax.Array  # (2,)
+    M_L: jax.Array  # ()    Lᵀ M L, Eq. (5)
+
+
+def reduced_terms(plant: PlantParams, x: jax.Array) -> ReducedTerms:
+    """Evaluate M, C L, G, J and M_L = LᵀML at the reduced state x = (θ1, θ̇1)."""
+    theta, dtheta = joint_state(x)
+    M = mass_matrix(plant, theta)
+    Lv = jnp.asarray(L, dtype=M.dtype)
+    ML = M @ Lv
+    CL = coriolis_matrix(plant, theta, dtheta) @ Lv
+    return ReducedTerms(theta, dtheta, M, ML, CL, gravity(plant, theta), jacobian(plant, theta), Lv @ ML)
+
+
+def reduced_acceleration(terms: ReducedTerms, dtheta1: jax.Array, tau_total: jax.Array) -> jax.Array:
+    """θ̈1 from Eq. (5): M_L θ̈1 = Lᵀ(τ + d) − Lᵀ C L θ̇1 − Lᵀ G, with tau_total = τ + d (N·m)."""
+    Lv = jnp.asarray(L, dtype=terms.M.dtype)
+    return Lv @ (tau_total - terms.CL * dtheta1 - terms.G) / terms.M_L
+
+
+def safe_divide_by_jjt(numerator: jax.Array, J: jax.Array) -> jax.Array:
+    """numerator / (J Jᵀ) with a finite value and gradient at the singularity J = 0 (MODEL.md §3).
+
+    The double `where` keeps the untaken branch's gradient finite as well as its value.
+    """
+    jjt = J @ J
+    ok = jjt > _JJ_EPS
+    return numerator / jnp.where(ok, jjt, _JJ_EPS)
+
+
+def contact_force(terms: ReducedTerms, dtheta1: jax.Array, ddtheta1: jax.Array, tau_total: jax.Array) -> jax.Array:
+    """f from Eqs. (8)-(10): Jᵀ f = v, v = τ + d − M L θ̈1 − C L θ̇1 − G, so f = J v / (J Jᵀ) (N).
+
+    v is parallel to Jᵀ by construction, so this least-squares form equals either row of Eq. (9)/(10).
+    """
+    v = tau_total - terms.ML * ddtheta1 - terms.CL * dtheta1 - terms.G
+    return safe_divide_by_jjt(terms.J @ v, terms.J)
+
+
+def plant_derivative(plant: PlantParams, x: jax.Array, tau_total: jax.Array) -> jax.Array:
+    """ẋ = (θ̇1, θ̈1) of the reduced leg under the joint torque tau_total = τ + d (N·m)."""
+    terms = reduced_terms(plant, x)
+    return jnp.stack([x[1], reduced_acceleration(terms, x[1], tau_total)])
+
+
+def rk4_step(plant: PlantParams, x: jax.Array, tau_total: jax.Array, dt: float) -> jax.Array:
+    """One classical RK4 step of the reduced leg with the torque held over the step (zero-order hold)."""
+    k1 = plant_derivative(plant, x, tau_total)
+    k2 = plant_derivative(plant, x + 0.5 * dt * k1, tau_total)
+    k3 = plant_derivative(plant, x + 0.5 * dt * k2, tau_total)
+    k4 = plant_derivative(plant, x + dt * k3, tau_total)
+    return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)

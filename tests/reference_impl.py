@@ -1,0 +1,190 @@
+"""An independent plain-NumPy closed loop, written from ../shared/MODEL.md and the paper.
+
+It shares no code with legjax and derives each piece another way, so that agreement means more
+than re-running the same lines:
+- accelerations and the contact force come from the full constrained (KKT) system
+  [[M, Jᵀ], [J, 0]] [θ̈; f] = [τ + d − Cθ̇ − G; −J̇θ̇] (J̇θ̇ = 0 on the wall), not from Eq. (5);
+- the SMC's force loop uses the paper's closed form f = f_d + f0 / (1 + K_f); with saturation the
+  piecewise-linear fixed point is found from the breakpoints of the clipped map;
+- LESO and controller gains come from np.poly of the repeated poles, delays from the whole history.
+"""
+
+import math
+
+import numpy as np
+from scipy.linalg import expm
+
+P = np.array([2.35, 0.9, 1.0, 1.75, 1.0])
+GRAV, LINK = 9.81, 1.0
+
+
+def leg_matrices(th1, dth1, p=P, g=GRAV, l=LINK):
+    th2, dth2 = math.pi - 2.0 * th1, -2.0 * dth1
+    p1, p2, p3, p4, p5 = p
+    c2, s2 = math.cos(th2), math.sin(th2)
+    M = np.array([[p1 + p2 + 2 * p3 * c2, p2 + p3 * c2], [p2 + p3 * c2, p2]])
+    C = np.array([[-2 * p3 * dth2 * s2, -p3 * dth2 * s2], [p3 * dth1 * s2, 0.0]])
+    G = np.array([p4 * g * math.cos(th1) + p5 * g * math.cos(th1 + th2), p5 * g * math.cos(th1 + th2)])
+    J = np.array([-l * math.sin(th1) - l * math.sin(th1 + th2), -l * math.sin(th1 + th2)])
+    return np.array([th1, th2]), np.array([dth1, dth2]), M, C, G, J
+
+
+def accel_and_force(x, tau_total, p=P):
+    """θ̈1 and f from the KKT system of Eq. (3) with the wall constraint."""
+    th, dth, M, C, G, J = leg_matrices(x[0], x[1], p)
+    K = np.zeros((3, 3))
+    K[:2, :2], K[:2, 2], K[2, :2] = M, J, J
+    sol = np.linalg.solve(K, np.concatenate([tau_total - C @ dth - G, [0.0]]))
+    return sol[0], sol[2]
+
+
+def rk4(x, tau_total, dt, p=P):
+    def deriv(s):
+        return np.array([s[1], accel_and_force(s, tau_total, p)[0]])
+
+    k1 = deriv(x)
+    k2 = deriv(x + dt / 2 * k1)
+    k3 = deriv(x + dt / 2 * k2)
+    k4 = deriv(x + dt * k3)
+    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def solve_loop(x, d, tau_a, tau_b, limit, saturate, f_closed_form, p_true=P):
+    """Fixed point f = F(clip(τ_a + τ_b f)) with F the true leg's force for an applied torque."""
+
+    def F(tau):
+        return accel_and_force(x, tau + d, p_true)[1]
+
+    def unsaturated_root():  # F(τ_a + τ_b f) − f is affine in f
+        g0, g1 = F(tau_a) - 0.0, F(tau_a + tau_b) - 1.0
+        return -g0 / (g1 - g0)
+
+    f_free = f_closed_form() if f_closed_form is not None else unsaturated_root()
+    if not saturate:
+        return f_free, tau_a + tau_b * f_free, tau_a + tau_b * f_free
+
+    def g(f):
+        return F(np.clip(tau_a + tau_b * f, -limit, limit)) - f
+
+    cuts = sorted((s * limit - tau_a[i]) / tau_b[i] for i in range(2) if tau_b[i] != 0.0 for s in (-1.0, 1.0))
+    if not cuts:
+        f = F(np.clip(tau_a, -limit, limit))
+    else:
+        points = [cuts[0] - 1e6] + cuts + [cuts[-1] + 1e6]
+        values = [g(q) for q in points]
+        roots = []
+        for (q0, g0), (q1, g1) in zip(zip(points, values), zip(points[1:], values[1:])):
+            if g0 == 0.0:
+                roots.append(q0)
+            elif g0 * g1 < 0.0:
+                roots.append(q0 - g0 * (q1 - q0) / (g1 - g0))
+        if values[-1] == 0.0:
+            roots.append(points[-1])
+        f = min(roots, key=lambda r: abs(r - f_free))
+    tau = tau_a + tau_b * f
+    return f, tau, np.clip(tau, -limit, limit)
+
+
+def smc_torque_parts(x, ref_pos, ref_vel, ref_acc, f_d, Kp, Kf, Delta, p=P):
+    """Eq. (19) split as τ = τ0 + Jᵀ f†(f); returns τ0, τ_a, τ_b."""
+    th, dth, M, C, G, J = leg_matrices(x[0], x[1], p)
+    e1, de1 = ref_pos - x[0], ref_vel - x[1]
+    r1 = de1 + Delta * e1
+    vel_r, acc_r = ref_vel + Delta * e1, ref_acc + Delta * de1
+    tau0 = M @ np.array([acc_r, -2 * acc_r]) + C @ np.array([vel_r, -2 * vel_r]) + G + np.asarray(Kp) * np.array([r1, -2 * r1])
+    return tau0, tau0 + J * (1 + Kf) * f_d, -Kf * J
+
+
+def zoh(A, B, dt):
+    n, m = B.shape
+    aug = np.zeros((n + m, n + m))
+    aug[:n, :n], aug[:n, n:] = A, B
+    e = expm(aug * dt)
+    return e[:n, :n], e[:n, n:]
+
+
+class History:
+    """A whole-history delay: value(t_k − D) by linear interpolation, the signal's first value before t = 0."""
+
+    def __init__(self):
+        self.values = []
+
+    def push_read(self, k, value, D, dt):
+        self.values.append(value)
+        s = D / dt
+        n = math.floor(s)
+        a = s - n
+        v0 = self.values[max(k - n, 0)]
+        v1 = self.values[max(k - n - 1, 0)]
+        return (1 - a) * v0 + a * v1
+
+
+def simulate(scheme, d_seq, dt=1e-3, gains=None, saturate=False, limit=200.0, delay=0.0, sensor=False,
+             predictor="oracle", leso="zoh", order=None, p_true=P, control_delay=0.0):  # fmt: skip
+    """Closed loop on t_k = k·dt for len(d_seq) samples; returns a dict of arrays."""
+    n = len(d_seq)
+    x = np.array([1.5, 0.0])
+    c = np.array([5.0, 1.0, 3.0, 5.0])
+    out = {key: [] for key in ("theta1", "dtheta1", "f", "tau", "tau_applied", "measurement")}
+    ladrc = scheme in ("ladrc", "ladrc4", "sp")
+    if ladrc:
+        N = order
+        wo, wc, b0, z = gains["omega_o"], gains["omega_c"], gains["b0"], np.array(gains["z0"], float)
+        E = np.poly(-wo * np.ones(N + 1))[1:]  # (s + ω_o)^(N+1) = s^(N+1) + β1 s^N + …
+        pc = np.poly(-wc * np.ones(N))  # (s + ω_c)^N, highest power first
+        beta_c = np.concatenate([pc[::-1][:N], [1.0]])
+        A = np.diag(np.ones(N), 1)
+        Bu = np.zeros(N + 1)
+        Bu[N - 1] = b0
+        A_E = A - np.outer(E, np.eye(N + 1)[0])
+        if leso == "zoh":
+            phi, gam = zoh(A_E, np.stack([Bu, E], axis=1), dt)
+        else:
+            phi, gam = np.eye(N + 1) + dt * A_E, dt * np.stack([Bu, E], axis=1)
+        As = np.array([[0.0, 1.0], [-c[3] / c[1], -c[2] / c[1]]])
+        Bs = np.array([[0.0], [c[0] / c[1]]])
+        phi_s, gam_s = zoh(As, Bs, dt)
+        s_state = np.array([x[0], 0.0])
+        p_state = np.array([x[0], 0.0])
+        model_x = x.copy()
+        sensor_hist, pred_hist, control_hist = History(), History(), History()
+    for k in range(n):
+        t = k * dt
+        d = np.asarray(d_seq[k], float)
+        th1d, dth1d, ddth1d, f_d = 0.5 + 0.8 * math.sin(t), 0.8 * math.cos(t), -0.8 * math.sin(t), 50 * math.cos(t)
+        meas = x[0]
+        if scheme == "mpc":
+            th, dth, M, C, G, J = leg_matrices(x[0], x[1])
+            v = gains["k3"] * np.array([th1d, math.pi - 2 * th1d]) - gains["k1"] * th - gains["k2"] * dth
+            tau_a, tau_b, closed = M @ v + C @ dth + G + J * f_d, np.zeros(2), None
+        else:
+            if ladrc:
+                sensed = s_state[0] if sensor else x[0]
+                y = sensor_hist.push_read(k, sensed, delay, dt) if delay > 0 else sensed
+                meas = y
+                if scheme == "sp":
+                    src = x[0] if predictor == "oracle" else model_x[0]
+                    y_hat = p_state[0] if sensor else src
+                    y_hat_del = pred_hist.push_read(k, y_hat, delay, dt) if delay > 0 else y_hat
+                    meas = y_hat + (y - y_hat_del)
+                    p_state = phi_s @ p_state + gam_s[:, 0] * src
+                u = -(beta_c[0] * (z[0] - th1d) + beta_c[1:] @ z[1:]) / b0
+                z = phi @ z + gam[:, 0] * u + gam[:, 1] * meas
+                s_state = phi_s @ s_state + gam_s[:, 0] * x[0]
+                u_applied = control_hist.push_read(k, u, control_delay, dt) if control_delay > 0 else u
+                ref = (u_applied, 0.0, 0.0)
+                if scheme == "sp" and predictor == "model":
+                    tau0m, tam, tbm = smc_torque_parts(model_x, *ref, f_d, gains["Kp"], gains["Kf"], gains["Delta"])
+                    fm = lambda: f_d + accel_and_force(model_x, tau0m)[1] / (1 + gains["Kf"])  # noqa: E731
+                    _, _, tau_m = solve_loop(model_x, np.zeros(2), tam, tbm, limit, saturate, fm)
+                    model_x = rk4(model_x, tau_m, dt)
+            else:
+                ref = (th1d, dth1d, ddth1d)
+            tau0, tau_a, tau_b = smc_torque_parts(x, *ref, f_d, gains["Kp"], gains["Kf"], gains["Delta"])
+            xk = x.copy()
+            closed = lambda: f_d + accel_and_force(xk, tau0 + d, p_true)[1] / (1 + gains["Kf"])  # noqa: E731
+        f, tau, tau_app = solve_loop(x, d, tau_a, tau_b, limit, saturate, closed, p_true)
+        for key, value in (("theta1", x[0]), ("dtheta1", x[1]), ("f", f), ("tau", tau), ("tau_applied", tau_app), ("measurement", meas)):
+            out[key].append(value)
+        x = rk4(x, tau_app + d, dt, p_true)
+    return {key: np.array(value) for key, value in out.items()}

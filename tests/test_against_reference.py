@@ -1,0 +1,60 @@
+"""The jitted rollout against the independent NumPy loop of reference_impl.py, to round-off."""
+
+import numpy as np
+import pytest
+import reference_impl as ref
+
+import legjax
+
+T = 3.0
+CASES = [(scheme, dist, {}) for scheme in legjax.SCHEMES for dist in ("none", "step", "uniform")]
+CASES += [
+    ("sp", "uniform", {"predictor": "model"}),
+    ("sp", "step", {"predictor": "model", "saturation": False}),
+    ("ladrc", "uniform", {"leso": "euler"}),
+    ("smc", "uniform", {"saturation": 30.0}),
+    ("ladrc4", "uniform", {"delay": 1.2345}),  # a fractional delay: 1234.5 steps
+    ("ladrc", "uniform", {"control_delay": 0.0505, "saturation": 120.0}),
+]
+
+
+def _gains(params):
+    return {k: (np.asarray(v).tolist() if np.ndim(v) else float(v)) for k, v in legjax.gains_to_dict(params.gains).items()}
+
+
+@pytest.mark.parametrize("scheme,disturbance,options", CASES, ids=lambda v: str(v) if not isinstance(v, dict) else ",".join(f"{k}={x}" for k, x in v.items()))
+def test_rollout_matches_numpy_reference(scheme, disturbance, options):
+    run = legjax.run(scheme, disturbance=disturbance, T=T, seed=7, **options)
+    traj, config, params = run.trajectory, run.config, run.params
+    expected = ref.simulate(
+        scheme, np.asarray(traj.d), dt=config.dt, gains=_gains(params), saturate=config.saturation,
+        limit=float(params.torque_limit), delay=float(params.sensor_delay), sensor=config.sensor,
+        predictor=config.predictor, leso=config.leso, order=config.order, control_delay=float(params.control_delay),
+    )  # fmt: skip
+    assert not bool(traj.diverged)
+    np.testing.assert_allclose(np.asarray(traj.theta[:, 0]), expected["theta1"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(traj.dtheta[:, 0]), expected["dtheta1"], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(np.asarray(traj.measurement), expected["measurement"], rtol=0, atol=1e-9)
+    regular = np.asarray(traj.regular)
+    np.testing.assert_allclose(np.asarray(traj.f)[regular], expected["f"][regular], rtol=1e-8, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(traj.tau_applied), expected["tau_applied"], rtol=1e-9, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(traj.tau)[regular], expected["tau"][regular], rtol=1e-9, atol=1e-6)
+    # The derived quantities of the trajectory follow the constraint and the references exactly.
+    np.testing.assert_allclose(np.asarray(traj.theta[:, 1]), np.pi - 2 * np.asarray(traj.theta[:, 0]), atol=1e-15)
+    t = np.asarray(traj.t)
+    np.testing.assert_allclose(np.asarray(traj.theta_ref[:, 0]), 0.5 + 0.8 * np.sin(t), atol=1e-15)
+    np.testing.assert_allclose(np.asarray(traj.f_ref), 50 * np.cos(t), atol=1e-12)
+
+
+def test_model_mismatch_matches_reference():
+    """A true plant other than the nominal one (controllers keep the nominal p)."""
+    p_true = ref.P * np.array([1.2, 0.9, 1.1, 0.85, 1.15])
+    config, params = legjax.configure("smc", disturbance="step", T=T)
+    params = params._replace(plant=params.plant._replace(p=np.asarray(p_true)))
+    traj = legjax.rollout(config, params)
+    expected = ref.simulate("smc", np.asarray(traj.d), gains=_gains(params), p_true=p_true)
+    np.testing.assert_allclose(np.asarray(traj.theta[:, 0]), expected["theta1"], atol=1e-9)
+    regular = np.asarray(traj.regular)
+    np.testing.assert_allclose(np.asarray(traj.f)[regular], expected["f"][regular], rtol=1e-8, atol=1e-7)
+    nominal = legjax.rollout(config, params._replace(plant=params.nominal))
+    assert np.max(np.abs(np.asarray(nominal.theta) - np.asarray(traj.theta))) > 1e-3  # the mismatch matters
