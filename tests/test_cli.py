@@ -38,6 +38,9 @@ def test_cli_writes_npz_plot_and_metrics(tmp_path):
     np.testing.assert_array_equal(data["theta"], np.asarray(api.trajectory.theta))
     assert printed["ise_theta1"] == api.metrics["ise_theta1"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run.npz", "run.png"]  # no temporary left
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (tmp_path / "run.png").stat().st_mode & 0o777 == 0o666 & ~umask  # as if opened normally
 
 
 @pytest.mark.parametrize("scheme,disturbance", [("mpc", "step"), ("smc", "uniform"), ("ladrc", "none"), ("ladrc4", "uniform"), ("sp", "step")])
