@@ -223,3 +223,20 @@ def test_smith_predictor_removes_the_delay_from_the_loop():
     np.testing.assert_allclose(np.asarray(delayed.theta), np.asarray(undelayed.theta), atol=1e-12)
     ladrc4 = legjax.rollout(legjax.Config("ladrc4", T=6.0), params)
     assert np.max(np.abs(np.asarray(ladrc4.theta) - np.asarray(delayed.theta))) > 0.1
+
+
+def test_checkpointed_scan_gives_the_same_values_and_gradients():
+    config, params = legjax.configure("ladrc4", T=2.0, delay=0.5)
+    plain = legjax.rollout(config, params)
+    segmented = legjax.rollout(config, params, checkpoint=37)  # 2001 samples: the last segment is padded
+    for field in legjax.Trajectory._fields:
+        np.testing.assert_array_equal(np.asarray(getattr(plain, field)), np.asarray(getattr(segmented, field)), err_msg=field)
+
+    def loss(gains, checkpoint):
+        traj = legjax.rollout(config, params._replace(gains=gains), checkpoint=checkpoint)
+        return legjax.compute_metrics(traj, config.dt)["ise_theta1"]
+
+    g_plain = jax.grad(loss)(params.gains, None)
+    g_seg = jax.grad(loss)(params.gains, 37)
+    for a, b in zip(jax.tree_util.tree_leaves(g_plain), jax.tree_util.tree_leaves(g_seg)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-10, atol=1e-14)

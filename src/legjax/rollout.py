@@ -16,6 +16,7 @@ flagged as diverged at that time and every state is frozen from there on, so out
 """
 
 import functools
+import math
 from typing import NamedTuple
 
 import jax
@@ -188,10 +189,12 @@ def _step(config: Config, params: Params, pre: _Precomputed, key: jax.Array, sta
     candidate = state._replace(**nxt)
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in (candidate.x, candidate.z, candidate.model_x)]))
     bad = ~finite | (jnp.abs(candidate.x[0]) > THETA1_LIMIT) | (jnp.abs(candidate.x[1]) > DTHETA1_LIMIT)
+    # Steps past the horizon only pad a checkpointed scan to whole segments: they change nothing.
+    bad = bad & (k <= config.n_steps)
     newly = bad & ~state.diverged
-    frozen = state.diverged | bad
+    frozen = state.diverged | bad | (k > config.n_steps)
     new_state = jax.tree_util.tree_map(lambda old, new: jnp.where(frozen, old, new), state, candidate)
-    new_state = new_state._replace(diverged=frozen, t_diverged=jnp.where(newly, t + dt, state.t_diverged))
+    new_state = new_state._replace(diverged=state.diverged | bad, t_diverged=jnp.where(newly, t + dt, state.t_diverged))
 
     theta = jnp.stack([x[0], jnp.pi - 2.0 * x[0]])
     sample = dict(
@@ -214,24 +217,51 @@ def _precompute(config: Config, params: Params) -> _Precomputed:
     )
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def _rollout(config: Config, params: Params, key: jax.Array) -> Trajectory:
+def _scan(step, state: LoopState, n_samples: int, segment: int | None):
+    """`lax.scan` over k = 0 … n_samples − 1; with `segment`, a scan of `jax.checkpoint`-ed segments.
+
+    Reverse mode then stores one carry per segment and recomputes each segment's steps on the way
+    back, so memory grows like n/segment + segment instead of n (segment ≈ √n is the optimum).
+    """
+    if not segment:
+        return jax.lax.scan(step, state, jnp.arange(n_samples))
+    n_segments = -(-n_samples // segment)
+    ks = jnp.arange(n_segments * segment).reshape(n_segments, segment)
+    inner = jax.checkpoint(lambda carry, seg: jax.lax.scan(step, carry, seg))
+    final, samples = jax.lax.scan(inner, state, ks)
+    flat = jax.tree_util.tree_map(lambda a: a.reshape((n_segments * segment,) + a.shape[2:])[:n_samples], samples)
+    return final, flat
+
+
+@functools.partial(jax.jit, static_argnums=(0, 3))
+def _rollout(config: Config, params: Params, key: jax.Array, checkpoint: int | None = None) -> Trajectory:
     params = jax.tree_util.tree_map(jnp.asarray, params)
     pre = _precompute(config, params)
     state = _initial_state(config, params, pre)
-    steps = jnp.arange(config.n_steps + 1)
-    final, samples = jax.lax.scan(functools.partial(_step, config, params, pre, key), state, steps)
+    step = functools.partial(_step, config, params, pre, key)
+    final, samples = _scan(step, state, config.n_steps + 1, checkpoint)
     return Trajectory(**samples, diverged=final.diverged, t_diverged=final.t_diverged)
 
 
-def rollout(config: Config, params: Params, key: jax.Array | None = None) -> Trajectory:
+def default_checkpoint(config: Config) -> int:
+    """√(number of samples), the segment length that minimises reverse-mode memory."""
+    return max(1, round(math.sqrt(config.n_steps + 1)))
+
+
+def rollout(config: Config, params: Params, key: jax.Array | None = None, *, checkpoint: int | None = None) -> Trajectory:
     """Simulate `config` with `params` and PRNG `key` (used by the uniform disturbance).
 
     Jit-compiled per Config; new parameter values (gains, plant, delays, …) reuse the compiled
     rollout. Differentiable with respect to every leaf of `params` and vmappable over keys and
     params. Values are checked first (ValueError) unless called inside a JAX transformation.
+
+    checkpoint: segment length (steps) for rematerialisation in reverse-mode differentiation
+      (see `default_checkpoint`); None scans step by step and stores every step's residuals.
+      It changes memory and time, never the values.
     """
     validate(config, params)
+    if checkpoint is not None and (isinstance(checkpoint, bool) or not isinstance(checkpoint, int) or checkpoint < 1):
+        raise ValueError(f"checkpoint={checkpoint!r} must be None or a positive number of steps")
     if key is None:
         key = jax.random.PRNGKey(0)
-    return _rollout(config, params, key)
+    return _rollout(config, params, key, checkpoint)

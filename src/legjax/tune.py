@@ -1,0 +1,330 @@
+"""`python -m legjax.tune --scheme sp`: tune a scheme's gains by gradient descent on the ISE.
+
+Writes into --out DIR (default tune-<scheme>): run.json (the options), checkpoint-*.json every
+--checkpoint-every steps, history.csv, gains.json, heldout.csv, before_after.png and loss.png.
+`--resume DIR` continues from the newest loadable checkpoint; Ctrl-C saves one before exiting.
+"""
+
+import csv
+import io
+import json
+import math
+import platform
+import shlex
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+from legjax._cli import ArgumentParser, UsageError, enable_float64, fail, parse_float_or_none
+
+PROG = "python -m legjax.tune"
+OWN_FILES = ("run.json", "history.csv", "gains.json", "heldout.csv", "before_after.png", "loss.png")
+RUN_FORMAT = "legjax-tune-run/1"
+
+
+def _parser() -> ArgumentParser:
+    from legjax.config import SCHEMES
+    from legjax.controllers.smith_predictor import PREDICTORS
+    from legjax.disturbance import DISTURBANCES
+
+    p = ArgumentParser(prog=PROG, description="Tune a control scheme's gains by exact gradients of the integral square error.")
+    p.add_argument("--scheme", choices=SCHEMES, help="control scheme to tune")
+    p.add_argument("--tune", default=None, help="comma-separated gains to tune (default: the scheme's whole set)")
+    p.add_argument("--bound", action="append", default=[], metavar="NAME=LO:HI", help="override a gain's bounds (repeatable)")
+    p.add_argument("--disturbance", default="uniform", choices=DISTURBANCES, help="training and held-out disturbance (default uniform)")
+    p.add_argument("--delay", type=float, default=None, help="sensor delay in s (default: the scheme's, 2 for ladrc4/sp)")
+    p.add_argument("--saturation", type=parse_float_or_none, default="default", help="torque limit in N·m or 'none'")
+    p.add_argument("--predictor", default="oracle", choices=PREDICTORS, help="Smith predictor for sp (default oracle)")
+    p.add_argument("--T", type=float, default=30.0, help="full horizon in s (default 30)")
+    p.add_argument("--dt", type=float, default=0.001, help="step in s (default 0.001)")
+    p.add_argument("--seed", type=int, default=0, help="seed: training seeds 1000·seed + 0…batch−1, held-out 1000·seed + 500…")
+    p.add_argument("--batch", type=int, default=4, help="training disturbances per step (default 4)")
+    p.add_argument("--test", type=int, default=16, help="held-out disturbances (default 16)")
+    p.add_argument("--steps", type=int, default=80, help="optimiser steps in all (default 80)")
+    p.add_argument("--short-T", type=float, default=10.0, help="horizon of the first stage in s (default 10)")
+    p.add_argument("--short-steps", type=int, default=40, help="steps on the short horizon first (default 40; 0 to skip)")
+    p.add_argument("--lr", type=float, default=0.05, help="Adam learning rate on the log-gains (default 0.05)")
+    p.add_argument("--clip", type=float, default=1.0, help="global gradient-norm clip (default 1)")
+    p.add_argument("--patience", type=int, default=15, help="early stopping patience in full-horizon steps (default 15)")
+    p.add_argument("--mode", default="reverse", choices=("reverse", "forward"), help="gradient mode (default reverse)")
+    p.add_argument("--weights", default="1,1,1", help="weights of ISE_θ1, ISE_f and the torque penalty (default 1,1,1)")
+    p.add_argument("--checkpoint-every", type=int, default=10, help="steps between checkpoints (default 10)")
+    p.add_argument("--out", default=None, help="output directory (default tune-<scheme>)")
+    p.add_argument("--force", action="store_true", help="write into a non-empty --out directory")
+    p.add_argument("--resume", default=None, metavar="DIR", help="continue the interrupted run in DIR")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    return p
+
+
+def _options_from_args(args):
+    from legjax.tuning import TuneOptions
+
+    try:
+        weights = tuple(float(w) for w in args.weights.split(","))
+    except ValueError:
+        raise ValueError(f"--weights {args.weights!r} must be three comma-separated numbers") from None
+    if len(weights) != 3:
+        raise ValueError(f"--weights {args.weights!r} must be three comma-separated numbers")
+    bounds = []
+    for item in args.bound:
+        try:
+            name, rng = item.split("=")
+            lo, hi = (float(v) for v in rng.split(":"))
+        except ValueError:
+            raise ValueError(f"--bound {item!r} must read NAME=LO:HI") from None
+        bounds.append((name, lo, hi))
+    saturation = None if args.saturation == "default" else (False if args.saturation is None else args.saturation)
+    return TuneOptions(
+        scheme=args.scheme, tune=tuple(n for n in args.tune.split(",") if n) if args.tune is not None else None,
+        bounds=tuple(bounds), disturbance=args.disturbance, delay=args.delay, saturation=saturation,
+        predictor=args.predictor, T=args.T, dt=args.dt, seed=args.seed, batch=args.batch, test=args.test,
+        steps=args.steps, short_T=args.short_T, short_steps=args.short_steps, lr=args.lr, clip=args.clip,
+        patience=args.patience, mode=args.mode, weights=weights, checkpoint_every=args.checkpoint_every,
+    )  # fmt: skip
+
+
+def _options_to_json(options) -> dict:
+    import dataclasses
+
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(options).items()}
+
+
+def _options_from_json(data: dict):
+    from legjax.tuning import TuneOptions
+
+    values = dict(data)
+    values["tune"] = tuple(values["tune"]) if values.get("tune") is not None else None
+    values["bounds"] = tuple(tuple(b) for b in values.get("bounds", ()))
+    values["weights"] = tuple(values["weights"])
+    return TuneOptions(**values)
+
+
+def _read_run(directory: Path) -> dict:
+    path = directory / "run.json"
+    if not directory.is_dir():
+        raise ValueError(f"--resume {str(directory)!r} is not a directory")
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(f"--resume {str(directory)!r} holds no readable run.json: {err}") from None
+    if not isinstance(data, dict) or data.get("format") != RUN_FORMAT or "options" not in data or "run_id" not in data:
+        raise ValueError(f"--resume {str(directory)!r} is not a legjax tuning run (run.json has another format)")
+    return data
+
+
+def _prepare_out(directory: Path, force: bool) -> None:
+    if directory.exists() and not directory.is_dir():
+        raise ValueError(f"--out {str(directory)!r} exists and is not a directory")
+    if directory.is_dir() and any(directory.iterdir()) and not force:
+        raise ValueError(f"--out {str(directory)!r} is not empty; pass --force to write into it or choose another --out")
+    if not directory.parent.is_dir():
+        raise ValueError(f"--out {str(directory)!r}: directory {str(directory.parent)!r} does not exist")
+
+
+def _versions() -> dict:
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version()}
+    for name in ("legjax", "jax", "jaxlib", "optax", "numpy", "matplotlib"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def _git_commit() -> str | None:
+    here = Path(__file__).resolve().parent
+    try:
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here, capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if sha.returncode != 0:
+        return None
+    return sha.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    from legjax.io import atomic_path
+
+    buffer = io.StringIO()
+    if rows:
+        writer = csv.DictWriter(buffer, fieldnames=list(rows[0]), lineterminator="\n")
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
+    with atomic_path(path) as tmp:
+        tmp.write_text(buffer.getvalue())
+
+
+class _Progress:
+    def __init__(self, total: int, quiet: bool):
+        self.total, self.quiet = total, quiet
+        self.tty = sys.stderr.isatty()
+
+    def update(self, row: dict, gains: dict) -> None:
+        if self.quiet:
+            return
+        done = row["step"] + 1
+        width = 20
+        bar = "#" * round(width * done / self.total) + "." * (width - round(width * done / self.total))
+        gains_text = " ".join(f"{k}={v:.4g}" for k, v in gains.items())
+        flag = "" if row["status"] == "ok" else f" [{row['status']}]"
+        line = (f"[{bar}] {done}/{self.total} T={row['T']:g}s loss {row['loss']:.5g} |g| {row['grad_norm']:.3g} "
+                f"({row['seconds']:.1f} s){flag} | {gains_text}")  # fmt: skip
+        print(("\r" + line + "\033[K") if self.tty else line, end="" if self.tty else "\n", file=sys.stderr, flush=True)
+
+    def close(self):
+        if self.tty and not self.quiet:
+            print(file=sys.stderr)
+
+
+def _say(text: str, quiet: bool = False) -> None:
+    if not quiet:
+        print(text, file=sys.stderr, flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        args = _parser().parse_args(argv)
+    except UsageError as err:
+        return fail(PROG, str(err))
+    try:
+        if args.resume is not None:
+            others = [a for a in argv if a.startswith("--") and a.split("=")[0] not in ("--resume", "--quiet")]
+            if others:
+                raise ValueError(f"--resume takes the run's options from its run.json; drop {others}")
+            out = Path(args.resume)
+            run_info = _read_run(out)
+            options = _options_from_json(run_info["options"])
+            run_id = run_info["run_id"]
+        else:
+            if args.scheme is None:
+                raise ValueError("the following arguments are required: --scheme (or --resume DIR)")
+            options = _options_from_args(args)
+            out = Path(args.out or f"tune-{options.scheme}")
+            _prepare_out(out, args.force)
+            run_id = uuid.uuid4().hex
+        enable_float64()
+        from legjax.tuning import Tuner
+
+        tuner = Tuner(options)  # checks every option and the bounds before anything compiles
+    except ValueError as err:
+        return fail(PROG, str(err))
+    return _run(tuner, out, run_id, resume=args.resume is not None, force=args.force, quiet=args.quiet, argv=argv)
+
+
+def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, quiet: bool, argv: list[str]) -> int:
+    from legjax.io import write_json
+    from legjax.tuning import checkpoint
+
+    options = tuner.options
+    if resume:
+        state_json, opt_state, warnings = checkpoint.load_latest(out, run_id, tuner.opt_template)
+        for w in warnings:
+            _say(f"legjax.tune: {w}")
+        if state_json is None:
+            _say("legjax.tune: no loadable checkpoint; starting from the first step", quiet)
+            state, opt_state = tuner.initial()
+        else:
+            from legjax.tuning.optimize import TrainState
+
+            state = TrainState.from_json(state_json)
+            _say(f"legjax.tune: resuming {out} at step {state.step}", quiet)
+    else:
+        out.mkdir(exist_ok=True)
+        if force:  # files of an earlier run in this directory must not mix with this one
+            for path in checkpoint.checkpoints(out) + [out / name for name in OWN_FILES]:
+                path.unlink(missing_ok=True)
+        command = " ".join(["python -m legjax.tune"] + [shlex.quote(a) for a in argv])
+        write_json(out / "run.json", {"format": RUN_FORMAT, "run_id": run_id, "command": command, "options": _options_to_json(options)})
+        state, opt_state = tuner.initial()
+    labels = ", ".join(tuner.space.labels)
+    _say(f"legjax.tune: {options.scheme}, tuning {labels} on {options.batch} {options.disturbance} disturbances; "
+         f"{options.short_steps} steps at T = {options.short_T:g} s, then up to {options.steps - options.short_steps} at T = {options.T:g} s; "
+         f"{options.mode}-mode gradients (the first step of each stage compiles)", quiet)  # fmt: skip
+
+    def save():
+        checkpoint.save(out, state.step, run_id, state.to_json(), opt_state)
+        _write_csv(out / "history.csv", state.history)
+
+    progress = _Progress(options.steps, quiet)
+    started = time.perf_counter()
+    try:
+        while not tuner.done(state):
+            state, opt_state, row = tuner.step(state, opt_state)
+            progress.update(row, {k: row[f"gain_{k}"] for k in tuner.space.labels})
+            if state.step % options.checkpoint_every == 0:
+                save()
+    except KeyboardInterrupt:
+        progress.close()
+        save()
+        print(f"{PROG}: interrupted after step {state.step}; checkpoint saved, continue with --resume {out}", file=sys.stderr)
+        return 130
+    progress.close()
+    save()
+    if state.stopped_early:
+        _say(f"legjax.tune: stopped early at step {state.step}: no improvement for {options.patience} steps", quiet)
+    return _finish(tuner, state, out, time.perf_counter() - started, quiet)
+
+
+def _finish(tuner, state, out: Path, elapsed: float, quiet: bool) -> int:
+    import jax
+    import jax.numpy as jnp
+
+    from legjax.config import PAPER_NAMES, gains_to_dict
+    from legjax.io import write_json
+    from legjax.rollout import rollout
+    from legjax.tuning.report import format_table, held_out, plot_before_after, plot_history, table_rows
+
+    options = tuner.options
+    tuned = tuner.space.decode(jnp.asarray(state.best_phi), tuner.params.gains)
+    _say(f"legjax.tune: evaluating Table 2 and tuned gains on {options.test} held-out seeds", quiet)
+    results = held_out(tuner, tuned)
+    rows = table_rows(results)
+    print(format_table(rows, options.test))
+    _write_csv(out / "heldout.csv", rows)
+    run_info = json.loads((out / "run.json").read_text())
+    losses = {r["metric"]: r for r in rows}["loss"]
+    write_json(out / "gains.json", {
+        "scheme": options.scheme,
+        "gains": gains_to_dict(tuned),
+        "baseline_gains": gains_to_dict(tuner.params.gains),
+        "tuned": tuner.space.labels,
+        "loss": {
+            "train_best": state.best_loss, "train_best_step": state.best_step,
+            "train_baseline": options.weights[0] + options.weights[1] + options.weights[2] * _first_penalty(state),
+            "heldout_baseline": losses["baseline"], "heldout_tuned": losses["tuned"], "heldout_ratio": losses["ratio"],
+        },
+        "heldout_diverged": {"baseline": int(np.sum(results["baseline"]["diverged"])), "tuned": int(np.sum(results["tuned"]["diverged"]))},
+        "train_seeds": options.train_seeds, "test_seeds": options.test_seeds,
+        "steps_run": state.step, "stopped_early": state.stopped_early,
+        "command": run_info["command"], "options": run_info["options"],
+        "versions": _versions(), "git_commit": _git_commit(),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "elapsed_s": elapsed,
+    })  # fmt: skip
+    key = jax.random.PRNGKey(options.test_seeds[0])
+    base_traj = rollout(tuner.config, tuner.params, key)
+    tuned_traj = rollout(tuner.config, tuner.params._replace(gains=tuned), key)
+    limit = float(tuner.params.torque_limit) if tuner.config.saturation else None
+    title = f"{PAPER_NAMES[options.scheme]}: Table 2 vs tuned, held-out seed {options.test_seeds[0]}"
+    plot_before_after(out / "before_after.png", base_traj, tuned_traj, limit, title)
+    plot_history(out / "loss.png", state.history, f"{options.scheme}: training loss")
+    _say(f"legjax.tune: wrote {out}/gains.json, history.csv, heldout.csv, before_after.png, loss.png", quiet)
+    _say(f"legjax.tune: replay with: python -m legjax.simulate --scheme {options.scheme} --gains {out}/gains.json --plot tuned.png", quiet)
+    return 0
+
+
+def _first_penalty(state) -> float:
+    """Torque penalty of the Table 2 gains on the full-horizon training batch (first full-horizon row)."""
+    rows = [r for r in state.history if r["T"] == max(r["T"] for r in state.history)]
+    return rows[0]["torque_penalty"] if rows else math.nan
+
+if __name__ == "__main__":
+    sys.exit(main())

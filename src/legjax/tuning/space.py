@@ -1,0 +1,136 @@
+"""What is tuned: per scheme, the tunable gains, their bounds, and the log-space parametrisation.
+
+Every tunable gain is positive, so the optimiser works on φ = log(gain); bounds are enforced by
+projecting φ onto [log lower, log upper] after each step. Vector gains (K_p) contribute one entry
+per component (Kp1, Kp2). MPC's k3 is tied to k1, as Eq. (17) makes them equal.
+"""
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class Tunable:
+    label: str  # Kp1, omega_o, …
+    field: str  # the gains field it lives in
+    index: int | None  # component of a vector gain
+    lower: float
+    upper: float
+
+
+_BOUNDS = {
+    "k1": (0.05, 1e3), "k2": (0.05, 1e3),
+    "Kp": (0.05, 1e3), "Kf": (0.1, 1e4), "Delta": (0.01, 50.0),
+    "omega_o": (0.2, 300.0), "omega_c": (0.2, 300.0), "b0": (0.01, 1e4),
+}  # fmt: skip
+_FIELDS = {
+    "mpc": ("k1", "k2"),
+    "smc": ("Kp", "Kf", "Delta"),
+    "ladrc": ("omega_o", "omega_c", "b0", "Kp", "Kf", "Delta"),
+}
+_FIELDS["ladrc4"] = _FIELDS["sp"] = _FIELDS["ladrc"]
+
+
+def _all_tunables(scheme: str) -> list[Tunable]:
+    out = []
+    for field in _FIELDS[scheme]:
+        lo, hi = _BOUNDS[field]
+        if field == "Kp":
+            out += [Tunable(f"Kp{i + 1}", field, i, lo, hi) for i in range(2)]
+        else:
+            out.append(Tunable(field, field, None, lo, hi))
+    return out
+
+
+def available(scheme: str) -> list[str]:
+    """Labels that `--tune` accepts for a scheme (field names such as Kp select every component)."""
+    return [t.label for t in _all_tunables(scheme)]
+
+
+@dataclasses.dataclass(frozen=True)
+class TuningSpace:
+    scheme: str
+    tunables: tuple[Tunable, ...]
+
+    @property
+    def labels(self) -> list[str]:
+        return [t.label for t in self.tunables]
+
+    def lower(self) -> jax.Array:
+        return jnp.log(jnp.asarray([t.lower for t in self.tunables]))
+
+    def upper(self) -> jax.Array:
+        return jnp.log(jnp.asarray([t.upper for t in self.tunables]))
+
+    def project(self, phi: jax.Array) -> jax.Array:
+        return jnp.clip(phi, self.lower(), self.upper())
+
+    def values(self, gains) -> jax.Array:
+        """The tunable gains' values, in the order of `labels`."""
+        values = []
+        for t in self.tunables:
+            v = jnp.asarray(getattr(gains, t.field))
+            values.append(v if t.index is None else v[t.index])
+        return jnp.stack(values)
+
+    def encode(self, gains) -> jax.Array:
+        """φ = log of the tunable gains' values."""
+        return jnp.log(self.values(gains))
+
+    def decode(self, phi: jax.Array, gains):
+        """The gains with the tunable entries replaced by exp(φ); the others kept."""
+        updates = {}
+        for i, t in enumerate(self.tunables):
+            value = jnp.exp(phi[i])
+            if t.index is None:
+                updates[t.field] = value
+            else:
+                base = updates.get(t.field, getattr(gains, t.field))
+                updates[t.field] = base.at[t.index].set(value)
+        if self.scheme == "mpc" and "k1" in updates:
+            updates["k3"] = updates["k1"]
+        return gains._replace(**updates)
+
+    def describe(self, phi) -> dict[str, float]:
+        return {t.label: float(np.exp(np.asarray(phi)[i])) for i, t in enumerate(self.tunables)}
+
+
+def make_space(scheme: str, names: list[str] | None = None, bounds: dict[str, tuple[float, float]] | None = None) -> TuningSpace:
+    """The tuning space of `scheme`, restricted to `names` (labels or field names), with bounds overridden.
+
+    Raises ValueError for an unknown name or a bound that is not 0 < lower < upper.
+    """
+    tunables = _all_tunables(scheme)
+    allowed = [t.label for t in tunables] + sorted({t.field for t in tunables if t.index is not None})
+    if names is not None:
+        unknown = [n for n in names if n not in allowed]
+        if unknown:
+            raise ValueError(f"unknown tunable(s) {unknown} for scheme {scheme!r}; allowed: {allowed}")
+        if not names:
+            raise ValueError(f"--tune needs at least one of {allowed}")
+        tunables = [t for t in tunables if t.label in names or t.field in names]
+    bounds = dict(bounds or {})
+    unknown = [n for n in bounds if n not in allowed]
+    if unknown:
+        raise ValueError(f"bound for unknown tunable(s) {unknown} of scheme {scheme!r}; allowed: {allowed}")
+    out = []
+    for t in tunables:
+        key = t.label if t.label in bounds else t.field
+        if key in bounds:
+            lo, hi = bounds[key]
+            if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi):
+                raise ValueError(f"bound {key}={lo!r}:{hi!r} must satisfy 0 < lower < upper")
+            t = dataclasses.replace(t, lower=float(lo), upper=float(hi))
+        out.append(t)
+    return TuningSpace(scheme, tuple(out))
+
+
+def check_start_inside(space: TuningSpace, gains) -> None:
+    """Refuse bounds that exclude the starting gains."""
+    for t, value in zip(space.tunables, np.asarray(space.values(gains))):
+        if not t.lower <= value <= t.upper:
+            raise ValueError(f"bounds {t.label}={t.lower!r}:{t.upper!r} exclude the starting value {float(value)!r}")

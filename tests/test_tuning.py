@@ -1,0 +1,197 @@
+"""Gain tuning: the space, the loss, exact gradients, determinism, resume, and bad input."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import legjax
+from legjax.tune import main
+from legjax.tuning import TuneOptions, Tuner, Weights, available, make_objective, make_space, torque_penalty
+from legjax.tuning import checkpoint as ckpt
+from legjax.tuning.objective import normalisers
+from legjax.tuning.optimize import keys_of
+
+
+def test_space_round_trip_and_subsets():
+    gains = legjax.table2_gains("sp")
+    space = make_space("sp")
+    assert space.labels == ["omega_o", "omega_c", "b0", "Kp1", "Kp2", "Kf", "Delta"] == available("sp")
+    back = space.decode(space.encode(gains), gains)
+    for a, b in zip(gains, back):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-15)
+    sub = make_space("sp", ["Kp", "b0"])
+    assert sub.labels == ["b0", "Kp1", "Kp2"]
+    moved = sub.decode(jnp.log(jnp.asarray([50.0, 7.0, 3.0])), gains)
+    assert float(moved.b0) == pytest.approx(50.0) and np.allclose(moved.Kp, [7.0, 3.0]) and float(moved.omega_o) == 5.0
+    mpc = make_space("mpc")
+    tied = mpc.decode(jnp.log(jnp.asarray([20.0, 6.0])), legjax.table2_gains("mpc"))
+    assert float(tied.k3) == pytest.approx(20.0)  # Eq. (17): k3 = k1
+
+
+def test_space_errors():
+    with pytest.raises(ValueError, match=r"unknown tunable\(s\) \['Ki'\] for scheme 'smc'"):
+        make_space("smc", ["Ki"])
+    with pytest.raises(ValueError, match="omega_o"):
+        make_space("smc", ["omega_o"])
+    with pytest.raises(ValueError, match="exclude the starting value 140.0"):
+        Tuner(TuneOptions("smc", bounds=(("Kf", 1.0, 100.0),), T=2.0, short_T=1.0))
+    with pytest.raises(ValueError, match="0 < lower < upper"):
+        make_space("smc", bounds={"Kf": (10.0, 1.0)})
+
+
+def test_torque_penalty_against_numpy():
+    rng = np.random.default_rng(0)
+    tau = rng.normal(size=(50, 2)) * 300
+    expected = sum(max(abs(v) - 200, 0) ** 2 for v in tau[:-1].ravel()) / 200**2 * 1e-3
+    np.testing.assert_allclose(float(torque_penalty(jnp.asarray(tau), jnp.asarray(200.0), 1e-3)), expected, rtol=1e-12)
+
+
+# Horizons short enough that no sample crosses the |sin θ1| = s_min mask edge under small changes.
+FD_CASES = [("mpc", 1.0, None), ("smc", 1.0, None), ("ladrc", 1.0, None), ("ladrc4", 0.25, 0.1), ("sp", 0.25, 0.1)]
+
+
+@pytest.mark.parametrize("scheme,T,delay", FD_CASES)
+def test_gradient_matches_central_differences(scheme, T, delay):
+    """Exact gradients of the tuning loss (reverse and forward mode) against central differences in float64."""
+    options = TuneOptions(scheme, T=T, short_T=T, delay=delay, batch=2)
+    config, params = options.setup(T)
+    space = options.space()
+    keys = keys_of(options.train_seeds)
+    norm = normalisers(config, params, keys)
+    phi = space.encode(params.gains) + 0.05 * jnp.arange(len(space.labels), dtype=jnp.float64) / len(space.labels)
+    grads = {}
+    for mode in ("reverse", "forward"):
+        g, aux = make_objective(config, params, space, keys, Weights(), norm, mode)(phi)
+        grads[mode] = np.asarray(g)
+    np.testing.assert_allclose(grads["forward"], grads["reverse"], rtol=1e-9, atol=1e-12)
+    loss = jax.jit(lambda p: jnp.mean(_loss_of(config, params, space, keys, norm, p)))
+    h = 1e-6
+    fd = np.array([(float(loss(phi.at[i].add(h))) - float(loss(phi.at[i].add(-h)))) / (2 * h) for i in range(phi.shape[0])])
+    np.testing.assert_allclose(grads["reverse"], fd, rtol=1e-5, atol=1e-7 * np.max(np.abs(fd)))
+    assert np.all(grads["reverse"] != 0.0)
+
+
+def _loss_of(config, params, space, keys, norm, phi):
+    from legjax.tuning.objective import batch_metrics, loss_from_metrics
+
+    m = batch_metrics(config, params._replace(gains=space.decode(phi, params.gains)), keys)
+    return loss_from_metrics(m, Weights(), norm)
+
+
+def test_tuning_lowers_the_loss_and_is_deterministic():
+    options = TuneOptions("smc", T=3.0, short_T=1.0, steps=6, short_steps=2, batch=2, test=2)
+    results = []
+    for _ in range(2):
+        tuner = Tuner(options)
+        state, opt = tuner.initial()
+        while not tuner.done(state):
+            state, opt, _ = tuner.step(state, opt)
+        results.append(state)
+    a, b = results
+    np.testing.assert_array_equal(a.best_phi, b.best_phi)
+    assert a.history[0]["loss"] == pytest.approx(2.0, rel=1e-12)  # Table 2's own normalised loss (no torque excess)
+    assert a.best_loss < 0.95 * 2.0  # on the full horizon, where Table 2 scores 2.0 as well
+
+
+def _tune(tmp_path, name, *extra):
+    out = tmp_path / name
+    argv = ["--scheme", "smc", "--T", "2", "--short-T", "1", "--steps", "5", "--short-steps", "2", "--batch", "2",
+            "--test", "2", "--checkpoint-every", "1", "--quiet", "--out", str(out), *extra]  # fmt: skip
+    return main(argv), out
+
+
+def test_cli_outputs_interrupt_and_resume(tmp_path, capsys, monkeypatch):
+    rc, full = _tune(tmp_path, "full")
+    assert rc == 0
+    table = capsys.readouterr().out
+    assert "held-out evaluation over 2 seeds" in table and "ise_theta1" in table
+    for name in ("run.json", "gains.json", "history.csv", "heldout.csv", "before_after.png", "loss.png"):
+        assert (full / name).is_file(), name
+    gains = json.loads((full / "gains.json").read_text())
+    assert gains["scheme"] == "smc" and set(gains["gains"]) == {"Kp", "Kf", "Delta"}
+    assert gains["train_seeds"] == [0, 1] and gains["test_seeds"] == [500, 501]
+    assert gains["command"].startswith("python -m legjax.tune --scheme smc")
+    assert len((full / "history.csv").read_text().strip().splitlines()) == 6
+    assert len(ckpt.checkpoints(full)) == ckpt.KEEP
+
+    # Interrupt the same run at its fourth step, then resume it: the result is the same to the bit.
+    calls = {"n": 0}
+    original = Tuner.step
+
+    def interrupting(self, state, opt_state):
+        calls["n"] += 1
+        if calls["n"] == 4:
+            raise KeyboardInterrupt
+        return original(self, state, opt_state)
+
+    monkeypatch.setattr(Tuner, "step", interrupting)
+    rc, part = _tune(tmp_path, "part")
+    assert rc == 130
+    assert "continue with --resume" in capsys.readouterr().err
+    assert not (part / "gains.json").exists()
+    monkeypatch.setattr(Tuner, "step", original)
+    # The newest checkpoint is corrupt: resume falls back to the one before and keeps the bad file.
+    newest = ckpt.checkpoints(part)[-1]
+    newest.write_text('{"format": "legjax-tune-checkpoint/1", "step": ')
+    assert main(["--resume", str(part), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert f"skipping unreadable checkpoint {newest.name}" in err
+    resumed = json.loads((part / "gains.json").read_text())
+    assert resumed["gains"] == gains["gains"]
+    assert (part / "history.csv").read_text() .count("\n") == (full / "history.csv").read_text().count("\n")
+
+
+def test_tuned_gains_replay_in_simulate(tmp_path, capsys):
+    rc, out = _tune(tmp_path, "run")
+    assert rc == 0
+    capsys.readouterr()
+    from legjax.simulate import main as simulate
+
+    assert simulate(["--scheme", "smc", "--T", "2", "--gains", str(out / "gains.json")]) == 0
+    replay = json.loads(capsys.readouterr().out)
+    tuned = json.loads((out / "gains.json").read_text())["gains"]
+    assert replay["ise_theta1"] == legjax.run("smc", T=2.0, gains=tuned).metrics["ise_theta1"]
+
+
+BAD = [
+    (["--scheme", "smc", "--tune", "Kp,Ki"], "unknown tunable(s) ['Ki']"),
+    (["--scheme", "smc", "--bound", "Kf=1:100"], "exclude the starting value 140.0"),
+    (["--scheme", "smc", "--bound", "Kf"], "must read NAME=LO:HI"),
+    (["--scheme", "smc", "--lr", "0"], "lr=0.0 must be a positive number"),
+    (["--scheme", "smc", "--lr", "-1"], "lr=-1.0"),
+    (["--scheme", "smc", "--batch", "0"], "batch=0"),
+    (["--scheme", "smc", "--steps", "10", "--short-steps", "10"], "short_steps=10"),
+    (["--scheme", "smc", "--weights", "1,1"], "three comma-separated numbers"),
+    (["--scheme", "smc", "--mode", "sideways"], "invalid choice: 'sideways'"),
+    (["--resume", "nowhere"], "is not a directory"),
+    (["--tune", "Kf"], "required: --scheme"),
+]
+
+
+@pytest.mark.parametrize("argv,message", BAD, ids=[" ".join(a) for a, _ in BAD])
+def test_bad_input_exits_2_and_writes_nothing(tmp_path, capsys, monkeypatch, argv, message):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("python -m legjax.tune: error: ") and message in err[-1]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_refuses_to_overwrite_and_foreign_resume(tmp_path, capsys):
+    out = tmp_path / "taken"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    assert main(["--scheme", "smc", "--out", str(out)]) == 2
+    assert "is not empty; pass --force" in capsys.readouterr().err
+    assert main(["--resume", str(out)]) == 2
+    assert "holds no readable run.json" in capsys.readouterr().err
+    (out / "run.json").write_text('{"format": "something-else"}')
+    assert main(["--resume", str(out)]) == 2
+    assert "is not a legjax tuning run" in capsys.readouterr().err
+    assert main(["--resume", str(out), "--lr", "0.1"]) == 2
+    assert "--resume takes the run's options" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt", "run.json"]
+    assert (out / "notes.txt").read_text() == "mine"

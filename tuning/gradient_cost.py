@@ -1,0 +1,71 @@
+"""Measure the cost of one gradient of the tuning loss: forward and reverse mode, time and memory.
+
+    python tuning/gradient_cost.py [--scheme sp] [--batch 4] [--repeats 3]
+
+Times are medians of --repeats calls after compilation, on this machine, in one process. Memory is
+XLA's own account of the compiled program's temporary buffers (`memory_analysis()`), which is
+deterministic, for horizons of 10, 20 and 30 s: a number that grows in proportion to T stores
+every step.
+"""
+
+import argparse
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+
+
+def main():
+    p = argparse.ArgumentParser()
+    p.add_argument("--scheme", default="sp")
+    p.add_argument("--batch", type=int, default=4)
+    p.add_argument("--repeats", type=int, default=3)
+    args = p.parse_args()
+    jax.config.update("jax_enable_x64", True)
+    from legjax.rollout import default_checkpoint
+    from legjax.tuning import TuneOptions, Weights, make_objective
+    from legjax.tuning.objective import batch_metrics, loss_from_metrics, normalisers
+    from legjax.tuning.optimize import keys_of
+
+    print(f"scheme {args.scheme}, batch {args.batch}, devices {jax.devices()}")
+    print("| T (s) | what | compile (s) | median (s) | ratio to loss | XLA temp memory (MB) |")
+    print("|---|---|---|---|---|---|")
+    for T in (10.0, 20.0, 30.0):
+        options = TuneOptions(args.scheme, T=T, short_T=T, batch=args.batch)
+        config, params = options.setup(T)
+        space = options.space()
+        keys = keys_of(options.train_seeds)
+        norm = normalisers(config, params, keys)
+        phi = space.encode(params.gains)
+
+        def loss(phi, checkpoint=None):
+            m = batch_metrics(config, params._replace(gains=space.decode(phi, params.gains)), keys, checkpoint)
+            return jnp.mean(loss_from_metrics(m, Weights(), norm))
+
+        candidates = {
+            "loss (forward pass)": jax.jit(loss),
+            "reverse, checkpointed (default)": make_objective(config, params, space, keys, Weights(), norm, "reverse"),
+            "reverse, no checkpoint": jax.jit(jax.grad(loss)),
+            "forward mode (jacfwd)": make_objective(config, params, space, keys, Weights(), norm, "forward"),
+        }
+        base = None
+        for name, fn in candidates.items():
+            t0 = time.perf_counter()
+            compiled = fn.lower(phi).compile()
+            compile_s = time.perf_counter() - t0
+            memory = compiled.memory_analysis()
+            temp = getattr(memory, "temp_size_in_bytes", float("nan")) / 1e6
+            times = []
+            for _ in range(args.repeats):
+                t0 = time.perf_counter()
+                jax.block_until_ready(compiled(phi))
+                times.append(time.perf_counter() - t0)
+            median = statistics.median(times)
+            base = base or median
+            print(f"| {T:g} | {name} | {compile_s:.1f} | {median:.2f} | {median / base:.2f} | {temp:.1f} |", flush=True)
+    print(f"checkpoint segment at T = 30 s: {default_checkpoint(config)} steps")
+
+
+if __name__ == "__main__":
+    main()
