@@ -113,6 +113,8 @@ def test_cli_outputs_interrupt_and_resume(tmp_path, capsys, monkeypatch):
     gains = json.loads((full / "gains.json").read_text())
     assert gains["scheme"] == "smc" and set(gains["gains"]) == {"Kp", "Kf", "Delta"}
     assert gains["train_seeds"] == [0, 1] and gains["test_seeds"] == [500, 501]
+    assert gains["loss"]["train_baseline"] == pytest.approx(2.0, rel=1e-12)  # Table 2, smc: no torque excess
+    assert gains["loss"]["train_best"] <= gains["loss"]["train_baseline"]
     assert gains["command"].startswith("python -m legjax.tune --scheme smc")
     assert len((full / "history.csv").read_text().strip().splitlines()) == 6
     assert len(ckpt.checkpoints(full)) == ckpt.KEEP

@@ -8,7 +8,6 @@ Writes into --out DIR (default tune-<scheme>): run.json (the options), checkpoin
 import csv
 import io
 import json
-import math
 import platform
 import shlex
 import subprocess
@@ -299,7 +298,7 @@ def _finish(tuner, state, out: Path, elapsed: float, quiet: bool) -> int:
         "tuned": tuner.space.labels,
         "loss": {
             "train_best": state.best_loss, "train_best_step": state.best_step,
-            "train_baseline": options.weights[0] + options.weights[1] + options.weights[2] * _first_penalty(state),
+            "train_baseline": tuner.baseline_loss(),
             "heldout_baseline": losses["baseline"], "heldout_tuned": losses["tuned"], "heldout_ratio": losses["ratio"],
         },
         "heldout_diverged": {"baseline": int(np.sum(results["baseline"]["diverged"])), "tuned": int(np.sum(results["tuned"]["diverged"]))},
@@ -320,11 +319,6 @@ def _finish(tuner, state, out: Path, elapsed: float, quiet: bool) -> int:
     _say(f"legjax.tune: replay with: python -m legjax.simulate --scheme {options.scheme} --gains {out}/gains.json --plot tuned.png", quiet)
     return 0
 
-
-def _first_penalty(state) -> float:
-    """Torque penalty of the Table 2 gains on the full-horizon training batch (first full-horizon row)."""
-    rows = [r for r in state.history if r["T"] == max(r["T"] for r in state.history)]
-    return rows[0]["torque_penalty"] if rows else math.nan
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -183,6 +183,14 @@ class Tuner:
             self._objectives[stage] = make_objective(config, params, self.space, self.train_keys, self.weights, self.norms[stage], self.options.mode)
         return self._objectives[stage]
 
+    def baseline_loss(self) -> float:
+        """The Table 2 gains' loss on the full-horizon training batch (the reference for the result)."""
+        from legjax.tuning.objective import batch_metrics, loss_from_metrics
+
+        self.objective(1)  # builds the full-horizon normalisers
+        m = jax.jit(batch_metrics, static_argnums=0)(self.config, self.params, self.train_keys)
+        return float(jnp.mean(loss_from_metrics(m, self.weights, self.norms[1])))
+
     def initial(self) -> tuple[TrainState, Any]:
         phi = np.asarray(self.space.encode(self.params.gains))
         state = TrainState(0, phi, phi, 0, 1.0, phi, math.inf, -1, 0, False, [])
