@@ -197,3 +197,48 @@ def test_refuses_to_overwrite_and_foreign_resume(tmp_path, capsys):
     assert "--resume takes the run's options" in capsys.readouterr().err
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt", "run.json"]
     assert (out / "notes.txt").read_text() == "mine"
+
+
+def _stub_tuner(script):
+    """A Tuner whose objective replays `script`: a list of (gradient, loss, diverged) per call."""
+    tuner = Tuner(TuneOptions("smc", T=2.0, short_T=1.0, steps=len(script), short_steps=0, lr=0.1))
+    calls = iter(script)
+
+    def objective(phi):
+        g, loss, diverged = next(calls)
+        aux = {"loss": jnp.asarray(loss), "ise_theta1": jnp.asarray(loss), "ise_f": jnp.asarray(0.0),
+               "torque_penalty": jnp.asarray(0.0), "diverged": jnp.asarray(diverged)}  # fmt: skip
+        return jnp.full(phi.shape, g), aux
+
+    tuner._objectives = {0: objective, 1: objective}
+    return tuner
+
+
+def test_a_step_into_divergence_is_rejected_and_later_steps_halved():
+    tuner = _stub_tuner([(1.0, 2.0, 0), (1.0, 1.5, 1), (1.0, 1.4, 0)])
+    state, opt = tuner.initial()
+    start = state.phi.copy()
+    state, opt, row = tuner.step(state, opt)
+    moved = state.phi.copy()
+    assert row["status"] == "ok" and np.all(moved < start)  # a positive gradient lowers every log-gain
+    state, opt, row = tuner.step(state, opt)  # the point `moved` made a rollout diverge
+    assert row["status"] == "rejected" and row["diverged"] == 1
+    np.testing.assert_array_equal(state.phi, start)  # back to the last accepted gains
+    assert state.scale == 0.5
+    state, opt, row = tuner.step(state, opt)
+    assert row["status"] == "ok"
+    step = start - state.phi
+    # Adam's step for a constant gradient is the learning rate: here the scheduled rate times 0.5.
+    np.testing.assert_allclose(step, row["lr"], rtol=1e-6)
+    np.testing.assert_allclose(row["lr"], 0.5 * 0.1 * (0.1 + 0.9 * 0.5 * (1 + np.cos(np.pi / 3))), rtol=1e-12)
+
+
+def test_a_non_finite_gradient_changes_nothing():
+    tuner = _stub_tuner([(float("nan"), 2.0, 0), (1.0, 1.9, 0)])
+    state, opt = tuner.initial()
+    start = state.phi.copy()
+    state, opt, row = tuner.step(state, opt)
+    assert row["status"] == "skipped"
+    np.testing.assert_array_equal(state.phi, start)  # optax.apply_if_finite kept the update at zero
+    state, opt, row = tuner.step(state, opt)
+    assert row["status"] == "ok" and np.all(state.phi < start)

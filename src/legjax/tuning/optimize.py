@@ -107,11 +107,20 @@ def keys_of(seeds: list[int]) -> jax.Array:
     return jnp.stack([jax.random.PRNGKey(s) for s in seeds])
 
 
+def make_schedule(options: TuneOptions, decay_steps: int) -> optax.Schedule:
+    """Cosine decay from --lr to a tenth of it over one stage."""
+    return optax.cosine_decay_schedule(options.lr, decay_steps=max(decay_steps, 1), alpha=0.1)
+
+
 def make_optimizer(options: TuneOptions, decay_steps: int) -> optax.GradientTransformation:
-    """Adam with a cosine decay to a tenth of --lr over one stage, after global-norm clipping."""
-    schedule = optax.cosine_decay_schedule(options.lr, decay_steps=max(decay_steps, 1), alpha=0.1)
-    inner = optax.chain(optax.clip_by_global_norm(options.clip), optax.adam(schedule))
+    """Adam on the scheduled rate after global-norm clipping; non-finite gradients change nothing."""
+    inner = optax.chain(optax.clip_by_global_norm(options.clip), optax.adam(make_schedule(options, decay_steps)))
     return optax.apply_if_finite(inner, max_consecutive_errors=10)
+
+
+def applied_updates(opt_state) -> int:
+    """Updates the stage's Adam has applied (rejected and non-finite steps do not count)."""
+    return int(opt_state.inner_state[1][1].count)  # ApplyIfFinite → chain → ScaleBySchedule
 
 
 @dataclasses.dataclass
@@ -224,7 +233,7 @@ class Tuner:
             "ise_theta1": float(aux["ise_theta1"]), "ise_f": float(aux["ise_f"]),
             "torque_penalty": float(aux["torque_penalty"]), "diverged": diverged,
             "grad_norm": float(jnp.linalg.norm(grad)) if finite else math.nan,
-            "lr": float(self.options.lr * state.scale * _cosine((state.step - first) / length)),
+            "lr": float(state.scale * make_schedule(self.options, length)(applied_updates(opt_state))),
             "status": "rejected" if rejected else ("skipped" if not finite else "ok"),
         }  # fmt: skip
         row.update({f"gain_{k}": v for k, v in self.space.describe(state.phi).items()})
@@ -247,8 +256,3 @@ class Tuner:
         row["seconds"] = time.perf_counter() - t0
         state.history.append(row)
         return state, opt_state, row
-
-
-def _cosine(frac: float) -> float:
-    """optax.cosine_decay_schedule's factor with alpha = 0.1 at a fraction of the stage."""
-    return 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
