@@ -56,7 +56,7 @@ def format_table(rows: list[dict], n_seeds: int) -> str:
 
 
 def plot_before_after(path, base, tuned, torque_limit: float | None, title: str) -> None:
-    """θ1, f and τ against time on one held-out seed, Table 2 (dashed) and tuned (solid) on the same axes."""
+    """θ1, f, e_f and τ against time on one held-out seed, Table 2 (dashed) and tuned (solid) on the same axes."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -65,20 +65,29 @@ def plot_before_after(path, base, tuned, torque_limit: float | None, title: str)
     from legjax.io import atomic_path
 
     t = np.asarray(base.t)
-    fig, axes = plt.subplots(3, 1, figsize=(9, 8.5), sharex=True, constrained_layout=True)
+    runs = ((base, "C7", "--", "Table 2"), (tuned, None, "-", "tuned"))
+    fig, axes = plt.subplots(4, 1, figsize=(9, 10.5), sharex=True, constrained_layout=True)
     ax = axes[0]
     ax.plot(t, np.asarray(base.theta_ref)[:, 0], "k:", lw=1.2, label=r"$\theta_{1d}$")
-    ax.plot(t, np.asarray(base.theta)[:, 0], "C7", ls="--", lw=1.3, label="Table 2")
-    ax.plot(t, np.asarray(tuned.theta)[:, 0], "C0", lw=1.4, label="tuned")
+    for traj, color, ls, label in runs:
+        ax.plot(t, np.asarray(traj.theta)[:, 0], color=color or "C0", ls=ls, lw=1.3, label=label)
     ax.set_ylabel(r"$\theta_1$ (rad)")
     ax.legend(loc="upper right")
     ax = axes[1]
-    for traj, style, label in ((base, dict(color="C7", ls="--"), "Table 2"), (tuned, dict(color="C1"), "tuned")):
-        e = np.where(np.asarray(traj.regular), np.asarray(traj.f_ref) - np.asarray(traj.f), np.nan)
-        ax.plot(t, e, lw=1.2, label=label, **style)
-    ax.set_ylabel(r"$e_f = f_d - f$ (N), regular set")
+    ax.plot(t, np.asarray(base.f_ref), "k:", lw=1.2, label=r"$f_d$")
+    for traj, color, ls, label in runs:
+        ax.plot(t, np.where(np.asarray(traj.regular), np.asarray(traj.f), np.nan), color=color or "C1", ls=ls, lw=1.3, label=label)
+    span = 1.6 * np.abs(np.asarray(base.f_ref)).max()
+    ax.set_ylim(-span, span)
+    ax.set_ylabel("f (N), regular set")
     ax.legend(loc="upper right")
     ax = axes[2]
+    for traj, color, ls, label in runs:
+        e = np.where(np.asarray(traj.regular), np.asarray(traj.f_ref) - np.asarray(traj.f), np.nan)
+        ax.plot(t, e, color=color or "C1", ls=ls, lw=1.2, label=label)
+    ax.set_ylabel(r"$e_f = f_d - f$ (N)")
+    ax.legend(loc="upper right")
+    ax = axes[3]
     for j, color in ((0, "C0"), (1, "C3")):
         ax.plot(t, np.asarray(base.tau)[:, j], color=color, ls="--", lw=1.0, alpha=0.6, label=rf"$\tau_{j + 1}$ Table 2")
         ax.plot(t, np.asarray(tuned.tau)[:, j], color=color, lw=1.3, label=rf"$\tau_{j + 1}$ tuned")
