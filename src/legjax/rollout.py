@@ -30,7 +30,7 @@ from legjax.controllers.smc import smc_torque
 from legjax.controllers.smith_predictor import smith_measurement
 from legjax.disturbance import disturbance
 from legjax.force_loop import solve_force_loop
-from legjax.plant import reduced_terms, rk4_step
+from legjax.plant import joint_state, reduced_terms, rk4_step
 from legjax.reference import reference
 from legjax.sensor import sensor_at_rest, sensor_discrete
 
@@ -141,48 +141,55 @@ def _initial_state(config: Config, params: Params, pre: _Precomputed) -> LoopSta
     return state._replace(**updates)
 
 
+def _outer_loop(config: Config, params: Params, pre: _Precomputed, state: LoopState, k: jax.Array, ref):
+    """The LADRC loop of Eqs. (24)-(31): measurement, LESO, command and the delayed command.
+
+    Returns (u, measurement, next-state updates): u is the SMC's position reference θ1d* (after the
+    control delay), measurement what the LESO sees at t_k.
+    """
+    dt = config.dt
+    x = state.x
+    nxt = {}
+    sensed = state.sensor[0] if config.sensor else x[0]
+    y = sensed
+    if state.sensor_buffer.shape[0]:
+        nxt["sensor_buffer"], y = delay_line.delay_step(state.sensor_buffer, k, sensed, params.sensor_delay, dt)
+    if config.sensor:
+        phi, gamma = pre.sensor
+        nxt["sensor"] = phi @ state.sensor + gamma * x[0]
+    measurement = y
+    if config.scheme == "sp":
+        source = x[0] if config.predictor == "oracle" else state.model_x[0]
+        y_hat = state.predictor_sensor[0] if config.sensor else source
+        y_hat_delayed = y_hat
+        if state.predictor_buffer.shape[0]:
+            nxt["predictor_buffer"], y_hat_delayed = delay_line.delay_step(state.predictor_buffer, k, y_hat, params.predictor_delay, dt)
+        if config.sensor:
+            phi, gamma = pre.predictor_sensor
+            nxt["predictor_sensor"] = phi @ state.predictor_sensor + gamma * source
+        measurement = smith_measurement(y, y_hat, y_hat_delayed)
+    u_cmd = ladrc_control(params.gains.ladrc, pre.beta_c, state.z, ref.theta1)
+    u = u_cmd
+    if state.control_buffer.shape[0]:
+        nxt["control_buffer"], u = delay_line.delay_step(state.control_buffer, k, u_cmd, params.control_delay, dt)
+    # The LESO is driven by the command the LADRC issued (Eq. 24), not by its delayed copy.
+    nxt["z"] = leso_update(pre.leso, state.z, u_cmd, measurement)
+    if config.scheme == "sp" and config.predictor == "model":
+        model = _inner_loop(config, params, params.nominal, state.model_x, ref, u, jnp.zeros(2, dtype=x.dtype))
+        nxt["model_x"] = rk4_step(params.nominal, state.model_x, model.tau_applied, dt)
+    return u, measurement, nxt
+
+
 def _step(config: Config, params: Params, pre: _Precomputed, key: jax.Array, state: LoopState, k: jax.Array):
     dt = config.dt
     t = k.astype(params.x0.dtype) * dt
     ref = reference(params.reference, t)
     d = disturbance(config.disturbance, params.disturbance, key, k, dt)
     x = state.x
-    nxt = {}
-
-    u = ref.theta1
-    measurement = x[0]
     if config.scheme in LADRC_SCHEMES:
-        sensed = state.sensor[0] if config.sensor else x[0]
-        y = sensed
-        if state.sensor_buffer.shape[0]:
-            nxt["sensor_buffer"], y = delay_line.delay_step(state.sensor_buffer, k, sensed, params.sensor_delay, dt)
-        measurement = y
-        if config.scheme == "sp":
-            source = x[0] if config.predictor == "oracle" else state.model_x[0]
-            y_hat = state.predictor_sensor[0] if config.sensor else source
-            y_hat_delayed = y_hat
-            if state.predictor_buffer.shape[0]:
-                nxt["predictor_buffer"], y_hat_delayed = delay_line.delay_step(
-                    state.predictor_buffer, k, y_hat, params.predictor_delay, dt
-                )
-            measurement = smith_measurement(y, y_hat, y_hat_delayed)
-            if config.sensor:
-                phi, gamma = pre.predictor_sensor
-                nxt["predictor_sensor"] = phi @ state.predictor_sensor + gamma * source
-        u_cmd = ladrc_control(params.gains.ladrc, pre.beta_c, state.z, ref.theta1)
-        u = u_cmd
-        if state.control_buffer.shape[0]:
-            nxt["control_buffer"], u = delay_line.delay_step(state.control_buffer, k, u_cmd, params.control_delay, dt)
-        # The LESO is driven by the command the LADRC issued (Eq. 24), not by its delayed copy.
-        nxt["z"] = leso_update(pre.leso, state.z, u_cmd, measurement)
-        if config.sensor:
-            phi, gamma = pre.sensor
-            nxt["sensor"] = phi @ state.sensor + gamma * x[0]
-        if config.scheme == "sp" and config.predictor == "model":
-            zero_d = jnp.zeros_like(d)
-            model = _inner_loop(config, params, params.nominal, state.model_x, ref, u, zero_d)
-            nxt["model_x"] = rk4_step(params.nominal, state.model_x, model.tau_applied, dt)
-
+        u, measurement, nxt = _outer_loop(config, params, pre, state, k, ref)
+    else:
+        u, measurement, nxt = ref.theta1, x[0], {}
     loop = _inner_loop(config, params, params.plant, x, ref, u, d)
     nxt["x"] = rk4_step(params.plant, x, loop.tau_applied + d, dt)
 
@@ -196,10 +203,10 @@ def _step(config: Config, params: Params, pre: _Precomputed, key: jax.Array, sta
     new_state = jax.tree_util.tree_map(lambda old, new: jnp.where(frozen, old, new), state, candidate)
     new_state = new_state._replace(diverged=state.diverged | bad, t_diverged=jnp.where(newly, t + dt, state.t_diverged))
 
-    theta = jnp.stack([x[0], jnp.pi - 2.0 * x[0]])
+    theta, dtheta = joint_state(x)
     sample = dict(
-        t=t, theta=theta, dtheta=jnp.stack([x[1], -2.0 * x[1]]), theta_ref=ref.theta,
-        f=loop.f, f_ref=ref.f, tau=loop.tau_cmd, tau_applied=loop.tau_applied, d=d,
+        t=t, theta=theta, dtheta=dtheta, theta_ref=ref.theta, f=loop.f, f_ref=ref.f,
+        tau=loop.tau_cmd, tau_applied=loop.tau_applied, d=d,
         regular=jnp.abs(jnp.sin(x[0])) >= config.s_min, theta1_star=u, measurement=measurement,
     )  # fmt: skip
     return new_state, sample
