@@ -1,0 +1,138 @@
+"""`python -m legjax.mc`: Monte Carlo disturbance studies, sharded over every visible device.
+
+Example: python -m legjax.mc --scheme sp --n 1024 --seed 0 --mismatch 0.2 --delay 0:3:0.25 --out mc-sp
+On a CPU, XLA_FLAGS=--xla_force_host_platform_device_count=2 makes two host devices of it.
+"""
+
+import csv
+import io
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+
+from legjax._cli import ArgumentParser, UsageError, enable_float64, fail, parse_float_or_none
+
+PROG = "python -m legjax.mc"
+OUTPUTS = ("summary.json", "summary.csv", "samples.npz", "bands.png", "histograms.png", "delay_margin.png")
+
+
+def _parser() -> ArgumentParser:
+    from legjax.config import SCHEMES
+    from legjax.controllers.smith_predictor import PREDICTORS
+    from legjax.disturbance import DISTURBANCES
+
+    p = ArgumentParser(prog=PROG, description="Monte Carlo study of one control scheme over disturbances, plant mismatch and delays.")
+    p.add_argument("--scheme", required=True, choices=SCHEMES)
+    p.add_argument("--n", type=int, default=256, help="rollouts per delay (default 256)")
+    p.add_argument("--seed", type=int, default=0, help="study seed; sample i uses fold_in(PRNGKey(seed), i)")
+    p.add_argument("--disturbance", default="uniform", choices=DISTURBANCES)
+    p.add_argument("--mismatch", type=float, default=0.0, help="scale each true p_i by U(1−m, 1+m) (default 0)")
+    p.add_argument("--delay", default=None, help="sensor delay (s) or grid START:STOP:STEP or a,b,c")
+    p.add_argument("--predictor", default="oracle", choices=PREDICTORS)
+    p.add_argument("--saturation", type=parse_float_or_none, default="default", help="torque limit in N·m or 'none'")
+    p.add_argument("--gains", default=None, help="JSON gains file (e.g. a tuning run's gains.json)")
+    p.add_argument("--T", type=float, default=30.0)
+    p.add_argument("--dt", type=float, default=0.001)
+    p.add_argument("--chunk", type=int, default=256, help="rollouts per compiled call (default 256)")
+    p.add_argument("--out", default=None, help="output directory (default mc-<scheme>)")
+    p.add_argument("--force", action="store_true", help="write into a non-empty --out directory")
+    p.add_argument("--quiet", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        args = _parser().parse_args(argv)
+    except UsageError as err:
+        return fail(PROG, str(err))
+    try:
+        from legjax.studies.montecarlo import parse_grid
+
+        grid = parse_grid(args.delay) if args.delay is not None else None
+        out = Path(args.out or f"mc-{args.scheme}")
+        if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not args.force)):
+            raise ValueError(f"--out {str(out)!r} exists and is not an empty directory; pass --force or choose another --out")
+        if not out.parent.is_dir():
+            raise ValueError(f"--out {str(out)!r}: directory {str(out.parent)!r} does not exist")
+        enable_float64()
+        from legjax.config import validate
+        from legjax.run import configure
+        from legjax.studies.montecarlo import Study
+
+        saturation = None if args.saturation == "default" else (False if args.saturation is None else args.saturation)
+        delay = max(grid) if grid else None
+        config, params = configure(
+            args.scheme, disturbance=args.disturbance, T=args.T, dt=args.dt, delay=delay, saturation=saturation,
+            predictor=args.predictor, gains=args.gains,
+        )  # fmt: skip
+        validate(config, params)
+        study = Study(config, params, n=args.n, seed=args.seed, mismatch=args.mismatch, delays=grid, chunk=args.chunk)
+    except ValueError as err:
+        return fail(PROG, str(err))
+    return _run(study, out, args, argv)
+
+
+def _run(study, out: Path, args, argv) -> int:
+    import jax
+    import numpy as np
+
+    from legjax.config import PAPER_NAMES
+    from legjax.io import atomic_path, write_json
+    from legjax.studies import plots
+    from legjax.studies.montecarlo import run_study, summarise
+
+    devices = jax.devices()
+    total = study.n * (len(study.delays) if study.delays else 1)
+    quiet = args.quiet
+    if not quiet:
+        print(f"legjax.mc: {study.config.scheme}, {total} rollouts of {study.config.T:g} s in chunks of {study.chunk} "
+              f"over {len(devices)} device(s) ({devices[0].platform})", file=sys.stderr, flush=True)  # fmt: skip
+    started = time.perf_counter()
+
+    def progress(done, n_chunks):
+        if not quiet:
+            bar = "#" * round(20 * done / n_chunks)
+            print(f"[{bar:<20}] chunk {done}/{n_chunks}, {time.perf_counter() - started:.0f} s", file=sys.stderr, flush=True)
+
+    samples = run_study(study, devices, progress)
+    elapsed = time.perf_counter() - started
+    rows = summarise(samples)
+    out.mkdir(exist_ok=True)
+    for name in OUTPUTS:
+        (out / name).unlink(missing_ok=True)
+    command = " ".join([PROG] + [shlex.quote(a) for a in argv])
+    write_json(out / "summary.json", {
+        "scheme": study.config.scheme, "n": study.n, "seed": study.seed, "mismatch": study.mismatch,
+        "delays": list(study.delays) if study.delays else [float(study.params.sensor_delay)],
+        "disturbance": study.config.disturbance, "command": command, "devices": [str(d) for d in devices],
+        "elapsed_s": elapsed, "summary": rows,
+    })  # fmt: skip
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=list(rows[0]), lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    with atomic_path(out / "summary.csv") as tmp:
+        tmp.write_text(buffer.getvalue())
+    with atomic_path(out / "samples.npz") as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **{k: v for k, v in samples.items() if not k.startswith("band_")})
+    title = f"{PAPER_NAMES[study.config.scheme]}, {study.config.disturbance} disturbance"
+    plots.plot_bands(out / "bands.png", samples, study.config.dt, title)
+    plots.plot_histograms(out / "histograms.png", samples, title)
+    if study.delays and len(study.delays) > 1:
+        plots.plot_delay_margin(out / "delay_margin.png", {study.config.scheme: plots.margin_curve(samples)}, title)
+    for D in np.unique(samples["delay"]):
+        at = {r["metric"]: r for r in rows if r["delay"] == D}
+        ise = at["ise_theta1"]
+        med = "n/a" if ise["p50"] is None else f"{ise['p50']:.4g}"
+        print(f"delay {D:g} s: diverged {100 * ise['divergence_rate']:.1f} % of {ise['n']}, median ISE_θ1 {med}")
+    if not quiet:
+        print(f"legjax.mc: {total} rollouts in {elapsed:.1f} s; wrote {out}/", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

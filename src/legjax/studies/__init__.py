@@ -1,0 +1,3 @@
+"""Studies built on the rollout: Monte Carlo disturbance, mismatch and delay studies."""
+
+from legjax.studies.montecarlo import Study, parse_grid, run_study, summarise

@@ -1,0 +1,171 @@
+"""Monte Carlo disturbance studies: one jitted, vmapped call per chunk, the batch sharded over devices.
+
+Sample i of a study draws its disturbance from `fold_in(PRNGKey(seed), i)` and, with a mismatch m,
+scales each p_j of the *true* plant by an independent U(1 − m, 1 + m) factor drawn from
+`fold_in(that key, 1)`; the controllers keep the nominal p. With a delay grid every sample runs at
+every delay (the same draws at each delay, so the delay is the only thing that changes).
+"""
+
+import dataclasses
+import math
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from legjax.config import Config, Params
+from legjax.metrics import compute_metrics
+
+# e_θ1(t) and e_f(t) are kept on a coarser grid for the percentile bands (every BAND_STRIDE steps).
+BAND_STRIDE = 100
+SUMMARY_PERCENTILES = (5, 50, 95)
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    config: Config
+    params: Params
+    n: int
+    seed: int = 0
+    mismatch: float = 0.0
+    delays: tuple[float, ...] | None = None  # sensor delay grid (s); None keeps params.sensor_delay
+    chunk: int = 256
+
+    def __post_init__(self):
+        if isinstance(self.n, bool) or not isinstance(self.n, int) or self.n < 1:
+            raise ValueError(f"n={self.n!r} must be a positive integer")
+        if isinstance(self.chunk, bool) or not isinstance(self.chunk, int) or self.chunk < 1:
+            raise ValueError(f"chunk={self.chunk!r} must be a positive integer")
+        if not (isinstance(self.mismatch, (int, float)) and 0.0 <= self.mismatch < 1.0):
+            raise ValueError(f"mismatch={self.mismatch!r} must be in [0, 1)")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed < 2**32:
+            raise ValueError(f"seed={self.seed!r} must be an integer in [0, 2**32)")
+        if self.delays is not None:
+            if not self.delays:
+                raise ValueError("the delay grid is empty")
+            if any(not (math.isfinite(d) and d >= 0) for d in self.delays):
+                raise ValueError(f"delay grid {list(self.delays)!r} must hold numbers ≥ 0")
+            if max(self.delays) > self.config.T:
+                raise ValueError(f"delay grid reaches {max(self.delays)!r} s, longer than the horizon T={self.config.T!r} s")
+            if max(self.delays) > self.config.max_delay + 1e-12:
+                raise ValueError(f"delay grid reaches {max(self.delays)!r} s beyond Config.max_delay={self.config.max_delay!r} s")
+
+
+def parse_grid(text: str) -> tuple[float, ...]:
+    """'0:3:0.25' → 0, 0.25, …, 3 (inclusive); 'a,b,c' → those values. ValueError otherwise."""
+    try:
+        if ":" in text:
+            start, stop, step = (float(v) for v in text.split(":"))
+            if not step > 0:
+                raise ValueError(f"delay grid {text!r}: the step must be > 0")
+            if stop < start:
+                raise ValueError(f"delay grid {text!r} is reversed (stop < start)")
+            count = math.floor((stop - start) / step + 1e-9) + 1
+            return tuple(round(start + i * step, 12) for i in range(count))
+        values = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError as err:
+        if "delay grid" in str(err):
+            raise
+        raise ValueError(f"delay grid {text!r} must read START:STOP:STEP or a comma-separated list") from None
+    if not values:
+        raise ValueError(f"delay grid {text!r} is empty")
+    return values
+
+
+def sample_inputs(study: Study, indices: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(disturbance keys, true-plant p) for sample indices."""
+    base = jax.random.PRNGKey(study.seed)
+    keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(indices)
+    p0 = study.params.plant.p
+    if study.mismatch == 0.0:
+        return keys, jnp.broadcast_to(p0, (indices.shape[0], p0.shape[0]))
+    m = study.mismatch
+    factors = jax.vmap(lambda k: jax.random.uniform(jax.random.fold_in(k, 1), p0.shape, dtype=p0.dtype, minval=1 - m, maxval=1 + m))(keys)
+    return keys, p0[None, :] * factors
+
+
+def _one(config: Config, params: Params, key: jax.Array, p_true: jax.Array, delay: jax.Array) -> dict:
+    from legjax.rollout import rollout
+
+    params = params._replace(plant=params.plant._replace(p=p_true), sensor_delay=delay, predictor_delay=delay)
+    traj = rollout(config, params, key)
+    m = compute_metrics(traj, config.dt)
+    e_theta1 = traj.theta_ref[:, 0] - traj.theta[:, 0]
+    e_f = jnp.where(traj.regular, traj.f_ref - traj.f, jnp.nan)
+    m["band_e_theta1"] = e_theta1[::BAND_STRIDE]
+    m["band_e_f"] = e_f[::BAND_STRIDE]
+    return m
+
+
+def make_batch_fn(study: Study, mesh: Mesh) -> Callable:
+    """A jitted (keys, p_true, delays) ↦ metrics over a batch, sharded along its first axis."""
+    sharding = NamedSharding(mesh, PartitionSpec("batch"))
+
+    def batch(keys, p_true, delays):
+        return jax.vmap(lambda k, p, d: _one(study.config, study.params, k, p, d))(keys, p_true, delays)
+
+    return jax.jit(batch, in_shardings=(sharding, sharding, sharding), out_shardings=sharding)
+
+
+def run_study(study: Study, devices=None, progress: Callable[[int, int], None] | None = None) -> dict[str, np.ndarray]:
+    """Every sample's metrics (and its delay and index), as NumPy arrays of length n·len(delays).
+
+    The batch axis is sharded over `devices` (default: every visible device) on a 1-D mesh; chunks
+    of `study.chunk` rollouts (rounded up to a multiple of the device count) bound the memory.
+    """
+    devices = list(devices if devices is not None else jax.devices())
+    mesh = Mesh(np.asarray(devices), ("batch",))
+    fn = make_batch_fn(study, mesh)
+    delays = study.delays if study.delays is not None else (float(study.params.sensor_delay),)
+    index = np.tile(np.arange(study.n), len(delays))
+    delay = np.repeat(np.asarray(delays, dtype=np.float64), study.n)
+    total = index.shape[0]
+    chunk = -(-min(study.chunk, total) // len(devices)) * len(devices)
+    pieces = []
+    n_chunks = -(-total // chunk)
+    for c in range(n_chunks):
+        sel = np.arange(c * chunk, min((c + 1) * chunk, total))
+        pad = chunk - sel.shape[0]
+        padded = np.concatenate([sel, np.full(pad, sel[-1])]) if pad else sel
+        keys, p_true = sample_inputs(study, jnp.asarray(index[padded]))
+        out = fn(keys, p_true, jnp.asarray(delay[padded]))
+        out = jax.tree_util.tree_map(lambda a: np.asarray(a)[: sel.shape[0]], out)
+        pieces.append(out)
+        if progress is not None:
+            progress(c + 1, n_chunks)
+    result = {k: np.concatenate([p[k] for p in pieces]) for k in pieces[0]}
+    result["index"] = index
+    result["delay"] = delay
+    keys, p_true = sample_inputs(study, jnp.asarray(np.arange(study.n)))
+    result["key"] = np.tile(np.asarray(keys), (len(delays), 1))  # raw uint32 PRNG keys
+    result["p_true"] = np.tile(np.asarray(p_true), (len(delays), 1))
+    return result
+
+
+SCALAR_SKIP = ("band_e_theta1", "band_e_f", "index", "delay", "key", "p_true")
+
+
+def summarise(samples: dict[str, np.ndarray]) -> list[dict]:
+    """Per delay and metric: mean, std, 5/50/95 percentiles over the non-diverged runs, and the
+    divergence rate over all. Diverged runs are left out of the statistics so that a frozen tail
+    never poisons them; `n_finite` says how many entered."""
+    rows = []
+    diverged = samples["diverged"].astype(bool)
+    for D in np.unique(samples["delay"]):
+        at = samples["delay"] == D
+        rate = float(np.mean(diverged[at]))
+        for name, values in samples.items():
+            if name in SCALAR_SKIP or name == "diverged" or values.ndim != 1:
+                continue
+            keep = at & ~diverged
+            v = values[keep].astype(np.float64)
+            row = {"delay": float(D), "metric": name, "n": int(at.sum()), "n_finite": int(keep.sum()), "divergence_rate": rate}
+            if v.size:
+                q = np.percentile(v, SUMMARY_PERCENTILES)
+                row.update(mean=float(v.mean()), std=float(v.std()), p5=float(q[0]), p50=float(q[1]), p95=float(q[2]))
+            else:
+                row.update(mean=None, std=None, p5=None, p50=None, p95=None)
+            rows.append(row)
+    return rows

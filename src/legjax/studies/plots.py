@@ -1,0 +1,90 @@
+"""Figures of a Monte Carlo study: percentile bands, histograms, and the delay margin."""
+
+import numpy as np
+
+from legjax.io import atomic_path
+from legjax.studies.montecarlo import BAND_STRIDE
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_bands(path, samples: dict, dt: float, title: str) -> None:
+    """5-95 % and 25-75 % bands and the median of e_θ1(t) and e_f(t) over the non-diverged runs
+    (at the first delay of the grid); e_f only on the regular set."""
+    plt = _plt()
+    first = samples["delay"] == samples["delay"][0]
+    keep = first & ~samples["diverged"].astype(bool)
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True, constrained_layout=True)
+    for ax, name, label in ((axes[0], "band_e_theta1", r"$e_{\theta_1}$ (rad)"), (axes[1], "band_e_f", r"$e_f$ (N), regular set")):
+        data = samples[name][keep]
+        t = np.arange(data.shape[1]) * BAND_STRIDE * dt
+        if data.shape[0]:
+            with np.errstate(all="ignore"):
+                q = np.nanpercentile(data, [5, 25, 50, 75, 95], axis=0)
+            ax.fill_between(t, q[0], q[4], color="C0", alpha=0.2, lw=0, label="5–95 %")
+            ax.fill_between(t, q[1], q[3], color="C0", alpha=0.4, lw=0, label="25–75 %")
+            ax.plot(t, q[2], "C0", lw=1.3, label="median")
+        ax.axhline(0.0, color="k", lw=0.8, ls=":")
+        ax.set_ylabel(label)
+        ax.legend(loc="upper right")
+    axes[1].set_xlabel("t (s)")
+    fig.suptitle(f"{title}: {int(keep.sum())} runs (diverged left out)")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
+def plot_histograms(path, samples: dict, title: str) -> None:
+    plt = _plt()
+    first = samples["delay"] == samples["delay"][0]
+    keep = first & ~samples["diverged"].astype(bool)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
+    for ax, name, label in ((axes[0], "ise_theta1", r"ISE $\theta_1$ (rad²·s)"), (axes[1], "peak_ef", r"peak $|e_f|$ (N), regular set")):
+        v = samples[name][keep]
+        ax.hist(v, bins=40, color="C0", alpha=0.8)
+        ax.set_xlabel(label)
+        ax.set_ylabel("runs")
+    fig.suptitle(title)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
+def plot_delay_margin(path, curves: dict[str, dict], title: str) -> None:
+    """Divergence rate and median ISE_θ1 against the sensor delay, one line per scheme.
+
+    curves: {label: {"delay": (k,), "divergence_rate": (k,), "median_ise_theta1": (k,)}}.
+    """
+    plt = _plt()
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True, constrained_layout=True)
+    for label, c in curves.items():
+        axes[0].plot(c["delay"], 100 * np.asarray(c["divergence_rate"]), "o-", label=label)
+        axes[1].semilogy(c["delay"], c["median_ise_theta1"], "o-", label=label)
+    axes[0].set_ylabel("diverged (%)")
+    axes[1].set_ylabel(r"median ISE $\theta_1$ of the stable runs")
+    axes[1].set_xlabel("sensor delay $D^s$ (s)")
+    for ax in axes:
+        ax.legend()
+        ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
+def margin_curve(samples: dict) -> dict:
+    delays = np.unique(samples["delay"])
+    rate, median = [], []
+    for D in delays:
+        at = samples["delay"] == D
+        ok = at & ~samples["diverged"].astype(bool)
+        rate.append(float(np.mean(samples["diverged"][at])))
+        median.append(float(np.median(samples["ise_theta1"][ok])) if ok.any() else np.nan)
+    return {"delay": delays, "divergence_rate": np.asarray(rate), "median_ise_theta1": np.asarray(median)}

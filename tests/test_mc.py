@@ -1,0 +1,110 @@
+"""Monte Carlo studies: sample definition, sharding over devices, summaries and bad input."""
+
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+import legjax
+from legjax.mc import main
+from legjax.studies import Study, parse_grid, run_study, summarise
+from legjax.studies.montecarlo import sample_inputs
+
+
+def test_parse_grid():
+    assert parse_grid("0:3:0.25") == tuple(0.25 * i for i in range(13))
+    assert parse_grid("0.5,1,2") == (0.5, 1.0, 2.0)
+    assert parse_grid("2") == (2.0,)
+    with pytest.raises(ValueError, match="reversed"):
+        parse_grid("3:1:0.5")
+    with pytest.raises(ValueError, match="step must be > 0"):
+        parse_grid("0:1:0")
+    with pytest.raises(ValueError, match="is empty"):
+        parse_grid(",")
+    with pytest.raises(ValueError, match="START:STOP:STEP"):
+        parse_grid("a:b")
+
+
+def test_study_samples_are_the_rollouts_they_name():
+    """Each sample equals a separate rollout with its key, its scaled true plant and its delay."""
+    config, params = legjax.configure("ladrc4", T=1.5, delay=0.5)
+    study = Study(config, params, n=3, seed=4, mismatch=0.2, delays=(0.2, 0.5), chunk=4)
+    samples = run_study(study)
+    assert samples["ise_theta1"].shape == (6,)
+    keys, p_true = sample_inputs(study, jax.numpy.arange(3))
+    assert np.all(np.abs(np.asarray(p_true) / np.asarray(params.plant.p) - 1) <= 0.2)
+    assert np.std(np.asarray(p_true)[:, 0]) > 0  # the factors differ between samples
+    for j in range(6):
+        i, D = samples["index"][j], samples["delay"][j]
+        p = params._replace(plant=params.plant._replace(p=p_true[i]), sensor_delay=jax.numpy.asarray(D), predictor_delay=jax.numpy.asarray(D))
+        m = legjax.compute_metrics(legjax.rollout(config, p, keys[i]), config.dt)
+        np.testing.assert_allclose(samples["ise_theta1"][j], float(m["ise_theta1"]), rtol=1e-12)
+        np.testing.assert_allclose(samples["peak_ef"][j], float(m["peak_ef"]), rtol=1e-12)
+
+
+def test_summary_leaves_diverged_runs_out_and_counts_them():
+    samples = {
+        "delay": np.zeros(4), "index": np.arange(4), "diverged": np.array([False, True, False, False]),
+        "ise_theta1": np.array([1.0, 1e9, 3.0, 2.0]), "peak_ef": np.array([0.1, 5.0, 0.3, 0.2]),
+    }  # fmt: skip
+    rows = {r["metric"]: r for r in summarise(samples)}
+    assert rows["ise_theta1"]["divergence_rate"] == 0.25
+    assert rows["ise_theta1"]["mean"] == pytest.approx(2.0) and rows["ise_theta1"]["p50"] == pytest.approx(2.0)
+    assert rows["ise_theta1"]["n_finite"] == 3
+    assert all(np.isfinite(v) for r in rows.values() for k, v in r.items() if isinstance(v, float))
+
+
+def _mc(tmp_path, name, env_extra=None):
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", **(env_extra or {})}
+    out = tmp_path / name
+    cmd = [sys.executable, "-m", "legjax.mc", "--scheme", "sp", "--n", "6", "--T", "2", "--delay", "0.5,1.0",
+           "--mismatch", "0.1", "--chunk", "4", "--out", str(out), "--quiet"]  # fmt: skip
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    return out, json.loads((out / "summary.json").read_text())
+
+
+def test_sharded_over_two_host_devices_gives_the_one_device_result(tmp_path):
+    one, s1 = _mc(tmp_path, "one")
+    two, s2 = _mc(tmp_path, "two", {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
+    assert len(s1["devices"]) == 1 and len(s2["devices"]) == 2
+    a, b = np.load(one / "samples.npz"), np.load(two / "samples.npz")
+    assert set(a.files) == set(b.files)
+    # Per-device batches of 2 instead of 4 vectorise differently; round-off then differs in the last
+    # digits, most where the unmasked force divides by sin θ1 ≈ 0.
+    for name in a.files:
+        np.testing.assert_allclose(a[name], b[name], rtol=1e-10, atol=0, err_msg=name)
+    for name in ("summary.csv", "bands.png", "histograms.png", "delay_margin.png"):
+        assert (two / name).stat().st_size > 0
+
+
+BAD = [
+    (["--scheme", "sp", "--n", "0"], "n=0 must be a positive integer"),
+    (["--scheme", "sp", "--mismatch", "1.0"], "mismatch=1.0 must be in [0, 1)"),
+    (["--scheme", "sp", "--mismatch", "-0.1"], "mismatch=-0.1"),
+    (["--scheme", "sp", "--delay", "3:0:0.25"], "reversed"),
+    (["--scheme", "sp", "--delay", ","], "is empty"),
+    (["--scheme", "sp", "--delay", "0:40:5"], "longer than the horizon"),
+    (["--scheme", "smc", "--delay", "0:1:0.5"], "no sensor or delay path"),
+]
+
+
+@pytest.mark.parametrize("argv,message", BAD, ids=[" ".join(a) for a, _ in BAD])
+def test_bad_input_exits_2_and_writes_nothing(tmp_path, capsys, monkeypatch, argv, message):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("python -m legjax.mc: error: ") and message in err[-1]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_gains_file_of_another_scheme_is_refused(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "g.json").write_text(json.dumps({"scheme": "smc", "gains": legjax.gains_to_dict(legjax.table2_gains("smc"))}))
+    assert main(["--scheme", "sp", "--gains", "g.json"]) == 2
+    assert "is for scheme 'smc', not 'sp'" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["g.json"]
