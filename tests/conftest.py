@@ -10,3 +10,10 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 
 sys.path.insert(0, str(Path(__file__).parent))
+
+# Test this checkout, not another one that an editable install points at.
+import legjax  # noqa: E402
+
+_here = Path(__file__).resolve().parent.parent / "src" / "legjax"
+if Path(legjax.__file__).resolve().parent != _here:
+    raise RuntimeError(f"legjax is imported from {legjax.__file__}, not from {_here}: run `pip install -e .` in this checkout")

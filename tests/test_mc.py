@@ -108,3 +108,12 @@ def test_gains_file_of_another_scheme_is_refused(tmp_path, capsys, monkeypatch):
     assert main(["--scheme", "sp", "--gains", "g.json"]) == 2
     assert "is for scheme 'smc', not 'sp'" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["g.json"]
+
+
+def test_refuses_to_overwrite(tmp_path, capsys):
+    out = tmp_path / "taken"
+    out.mkdir()
+    (out / "mine.txt").write_text("keep")
+    assert main(["--scheme", "smc", "--n", "2", "--T", "1", "--out", str(out)]) == 2
+    assert "is not empty; pass --force" in capsys.readouterr().err
+    assert [p.name for p in out.iterdir()] == ["mine.txt"]

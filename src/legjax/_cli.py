@@ -34,3 +34,16 @@ def parse_float_or_none(text: str) -> float | None:
         return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number or 'none'") from None
+
+
+def check_out_dir(directory, force: bool) -> None:
+    """Refuse an --out directory that would be overwritten (unless force) or cannot be made."""
+    from pathlib import Path
+
+    directory = Path(directory)
+    if directory.exists() and not directory.is_dir():
+        raise ValueError(f"--out {str(directory)!r} exists and is not a directory")
+    if directory.is_dir() and any(directory.iterdir()) and not force:
+        raise ValueError(f"--out {str(directory)!r} is not empty; pass --force to write into it or choose another --out")
+    if not directory.parent.is_dir():
+        raise ValueError(f"--out {str(directory)!r}: directory {str(directory.parent)!r} does not exist")

@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from legjax._cli import ArgumentParser, UsageError, enable_float64, fail, parse_float_or_none
+from legjax._cli import ArgumentParser, UsageError, check_out_dir, enable_float64, fail, parse_float_or_none
 
 PROG = "python -m legjax.mc"
 OUTPUTS = ("summary.json", "summary.csv", "samples.npz", "bands.png", "histograms.png", "delay_margin.png")
@@ -53,10 +53,7 @@ def main(argv: list[str] | None = None) -> int:
 
         grid = parse_grid(args.delay) if args.delay is not None else None
         out = Path(args.out or f"mc-{args.scheme}")
-        if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not args.force)):
-            raise ValueError(f"--out {str(out)!r} exists and is not an empty directory; pass --force or choose another --out")
-        if not out.parent.is_dir():
-            raise ValueError(f"--out {str(out)!r}: directory {str(out.parent)!r} does not exist")
+        check_out_dir(out, args.force)
         enable_float64()
         from legjax.config import validate
         from legjax.run import configure

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from legjax._cli import ArgumentParser, UsageError, enable_float64, fail, parse_float_or_none
+from legjax._cli import ArgumentParser, UsageError, check_out_dir, enable_float64, fail, parse_float_or_none
 
 PROG = "python -m legjax.tune"
 OWN_FILES = ("run.json", "history.csv", "gains.json", "heldout.csv", "before_after.png", "loss.png")
@@ -115,15 +115,6 @@ def _read_run(directory: Path) -> dict:
     return data
 
 
-def _prepare_out(directory: Path, force: bool) -> None:
-    if directory.exists() and not directory.is_dir():
-        raise ValueError(f"--out {str(directory)!r} exists and is not a directory")
-    if directory.is_dir() and any(directory.iterdir()) and not force:
-        raise ValueError(f"--out {str(directory)!r} is not empty; pass --force to write into it or choose another --out")
-    if not directory.parent.is_dir():
-        raise ValueError(f"--out {str(directory)!r}: directory {str(directory.parent)!r} does not exist")
-
-
 def _versions() -> dict:
     import importlib.metadata as md
 
@@ -209,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError("the following arguments are required: --scheme (or --resume DIR)")
             options = _options_from_args(args)
             out = Path(args.out or f"tune-{options.scheme}")
-            _prepare_out(out, args.force)
+            check_out_dir(out, args.force)
             run_id = uuid.uuid4().hex
         enable_float64()
         from legjax.tuning import Tuner
