@@ -1,6 +1,5 @@
 """Gain formulas of Eqs. (17), (25), (26) and the closed-loop behaviour they promise."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest

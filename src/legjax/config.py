@@ -249,10 +249,6 @@ def _nonnegative_float(name: str, value) -> float:
     return value
 
 
-def _is_traced(tree) -> bool:
-    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(tree))
-
-
 def _leaf(name: str, value, shape: tuple[int, ...]) -> np.ndarray | None:
     """Check a leaf's shape; return its concrete value, or None inside a transformation."""
     if isinstance(value, jax.core.Tracer):

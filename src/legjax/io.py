@@ -2,7 +2,6 @@
 
 import contextlib
 import json
-import math
 import os
 import tempfile
 from pathlib import Path
@@ -98,7 +97,3 @@ def load_gains_file(path: str | os.PathLike, scheme: str) -> dict:
 
 def _reject_constant(name: str):
     raise ValueError(f"{name} is not allowed in a gains file")
-
-
-def finite_number(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)

@@ -6,7 +6,6 @@ On a CPU, XLA_FLAGS=--xla_force_host_platform_device_count=2 makes two host devi
 
 import csv
 import io
-import json
 import shlex
 import sys
 import time
