@@ -51,11 +51,15 @@ def batch_metrics(config: Config, params: Params, keys: jax.Array, checkpoint: i
     return jax.vmap(one)(keys)
 
 
-def normalisers(config: Config, params: Params, keys: jax.Array) -> Normalisers:
-    """The training batch's mean ISEs under `params` (the Table 2 baseline)."""
-    m = jax.jit(batch_metrics, static_argnums=0)(config, params, keys)
+def normalisers_of(m: dict) -> Normalisers:
+    """The batch's mean ISEs from its metrics (under the Table 2 baseline)."""
     floor = 1e-12  # a baseline that is exactly zero would make the ratio meaningless
     return Normalisers(jnp.maximum(jnp.mean(m["ise_theta1"]), floor), jnp.maximum(jnp.mean(m["ise_f"]), floor))
+
+
+def normalisers(config: Config, params: Params, keys: jax.Array) -> Normalisers:
+    """The training batch's mean ISEs under `params` (the Table 2 baseline)."""
+    return normalisers_of(jax.jit(batch_metrics, static_argnums=0)(config, params, keys))
 
 
 def loss_from_metrics(m: dict, weights: Weights, norm: Normalisers) -> jax.Array:

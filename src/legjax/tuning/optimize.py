@@ -26,7 +26,7 @@ import optax
 
 from legjax.config import Config, Params
 from legjax.run import configure
-from legjax.tuning.objective import GRADIENT_MODES, Normalisers, Weights, make_objective, normalisers
+from legjax.tuning.objective import GRADIENT_MODES, Normalisers, Weights, batch_metrics, loss_from_metrics, make_objective, normalisers_of
 from legjax.tuning.space import TuningSpace, check_start_inside, make_space
 
 
@@ -165,6 +165,7 @@ class Tuner:
         self.train_keys = keys_of(options.train_seeds)
         self._objectives: dict[int, Callable] = {}
         self.norms: dict[int, Normalisers] = {}
+        self.baseline_metrics: dict[int, dict] = {}  # Table 2 on each stage's training batch
         self.weights = Weights(*options.weights)
 
     def stage(self, step: int) -> int:
@@ -188,17 +189,15 @@ class Tuner:
     def objective(self, stage: int):
         if stage not in self._objectives:
             config, params = self.options.setup(self.horizon(stage))
-            self.norms[stage] = normalisers(config, params, self.train_keys)
+            self.baseline_metrics[stage] = jax.jit(batch_metrics, static_argnums=0)(config, params, self.train_keys)
+            self.norms[stage] = normalisers_of(self.baseline_metrics[stage])
             self._objectives[stage] = make_objective(config, params, self.space, self.train_keys, self.weights, self.norms[stage], self.options.mode)
         return self._objectives[stage]
 
     def baseline_loss(self) -> float:
         """The Table 2 gains' loss on the full-horizon training batch (the reference for the result)."""
-        from legjax.tuning.objective import batch_metrics, loss_from_metrics
-
-        self.objective(1)  # builds the full-horizon normalisers
-        m = jax.jit(batch_metrics, static_argnums=0)(self.config, self.params, self.train_keys)
-        return float(jnp.mean(loss_from_metrics(m, self.weights, self.norms[1])))
+        self.objective(1)  # evaluates the full-horizon baseline once, for the normalisers
+        return float(jnp.mean(loss_from_metrics(self.baseline_metrics[1], self.weights, self.norms[1])))
 
     def initial(self) -> tuple[TrainState, Any]:
         phi = np.asarray(self.space.encode(self.params.gains))

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from legjax.tuning.objective import batch_metrics, loss_from_metrics, normalisers
+from legjax.tuning.objective import batch_metrics, loss_from_metrics, normalisers_of
 
 TABLE_METRICS = (
     "loss", "ise_theta1", "ise_theta2", "ise_f", "ise_f_unmasked", "iae_theta1", "itae_theta1", "iae_f",
@@ -23,11 +23,11 @@ def held_out(tuner, tuned_gains) -> dict:
     """
     keys = jnp.stack([jax.random.PRNGKey(s) for s in tuner.options.test_seeds])
     config, params = tuner.config, tuner.params
-    norm = normalisers(config, params, keys)
     run = jax.jit(batch_metrics, static_argnums=0)
+    metrics = {"baseline": run(config, params, keys), "tuned": run(config, params._replace(gains=tuned_gains), keys)}
+    norm = normalisers_of(metrics["baseline"])
     out = {}
-    for name, gains in (("baseline", params.gains), ("tuned", tuned_gains)):
-        m = run(config, params._replace(gains=gains), keys)
+    for name, m in metrics.items():
         m = {k: np.asarray(v) for k, v in m.items()}
         m["loss"] = np.asarray(loss_from_metrics(m, tuner.weights, norm))
         out[name] = m
