@@ -72,9 +72,12 @@ def configure(
     return config, params
 
 
-def run(scheme: str, *, seed: int = 0, **kwargs) -> Run:
-    """Simulate one scheme (see `configure` for the arguments) and compute its metrics (MODEL.md §7)."""
+def run(scheme: str, *, seed: int = 0, t_settle: float | None = None, **kwargs) -> Run:
+    """Simulate one scheme (see `configure` for the arguments) and compute its metrics (MODEL.md §7),
+    with the ``_settled`` ones over t ≥ t_settle where it is given."""
     key = jax.random.PRNGKey(_seed(seed))
     config, params = configure(scheme, **kwargs)
+    if t_settle is not None and not (isinstance(t_settle, (int, float)) and 0.0 <= t_settle < config.T):
+        raise ValueError(f"t_settle={t_settle!r} must be a time in [0, T={config.T!r}) s")
     traj = rollout(config, params, key)
-    return Run(config, params, traj, metrics_to_json(compute_metrics(traj, config.dt)))
+    return Run(config, params, traj, metrics_to_json(compute_metrics(traj, config.dt, t_settle)))

@@ -32,6 +32,7 @@ class Study:
     mismatch: float = 0.0
     delays: tuple[float, ...] | None = None  # sensor delay grid (s); None keeps params.sensor_delay
     chunk: int = 256
+    t_settle: float | None = None  # also report metrics over t ≥ t_settle (metrics.compute_metrics)
 
     def __post_init__(self):
         if isinstance(self.n, bool) or not isinstance(self.n, int) or self.n < 1:
@@ -51,6 +52,8 @@ class Study:
                 raise ValueError(f"delay grid reaches {max(self.delays)!r} s, longer than the horizon T={self.config.T!r} s")
             if max(self.delays) > self.config.max_delay + 1e-12:
                 raise ValueError(f"delay grid reaches {max(self.delays)!r} s beyond Config.max_delay={self.config.max_delay!r} s")
+        if self.t_settle is not None and not (isinstance(self.t_settle, (int, float)) and 0.0 <= self.t_settle < self.config.T):
+            raise ValueError(f"t_settle={self.t_settle!r} must be a time in [0, T={self.config.T!r}) s")
 
 
 def parse_grid(text: str) -> tuple[float, ...]:
@@ -86,12 +89,12 @@ def sample_inputs(study: Study, indices: jax.Array) -> tuple[jax.Array, jax.Arra
     return keys, p0[None, :] * factors
 
 
-def _one(config: Config, params: Params, key: jax.Array, p_true: jax.Array, delay: jax.Array) -> dict:
+def _one(config: Config, params: Params, key: jax.Array, p_true: jax.Array, delay: jax.Array, t_settle: float | None) -> dict:
     from legjax.rollout import rollout
 
     params = params._replace(plant=params.plant._replace(p=p_true), sensor_delay=delay, predictor_delay=delay)
     traj = rollout(config, params, key)
-    m = compute_metrics(traj, config.dt)
+    m = compute_metrics(traj, config.dt, t_settle)
     e_theta1 = traj.theta_ref[:, 0] - traj.theta[:, 0]
     e_f = jnp.where(traj.regular, traj.f_ref - traj.f, jnp.nan)
     m["band_e_theta1"] = e_theta1[::BAND_STRIDE]
@@ -104,7 +107,7 @@ def make_batch_fn(study: Study, mesh: Mesh) -> Callable:
     sharding = NamedSharding(mesh, PartitionSpec("batch"))
 
     def batch(keys, p_true, delays):
-        return jax.vmap(lambda k, p, d: _one(study.config, study.params, k, p, d))(keys, p_true, delays)
+        return jax.vmap(lambda k, p, d: _one(study.config, study.params, k, p, d, study.t_settle))(keys, p_true, delays)
 
     return jax.jit(batch, in_shardings=(sharding, sharding, sharding), out_shardings=sharding)
 
