@@ -23,16 +23,30 @@ def delay_init(length: int, value: jax.Array) -> jax.Array:
     return jnp.full((length,), value)
 
 
-def delay_step(buffer: jax.Array, k: jax.Array, value: jax.Array, delay: jax.Array, dt: float) -> tuple[jax.Array, jax.Array]:
-    """Write the sample at step k and read the signal delay seconds ago.
+def delay_read(buffer: jax.Array, k: jax.Array, value: jax.Array, delay: jax.Array, dt: float) -> tuple[jax.Array, jax.Array]:
+    """The signal `delay` seconds before step k, whose sample is `value`, read before that sample is
+    written; and the buffer's content at slot k (the sample the write will replace).
 
-    Returns (buffer, value(t_k − delay)). delay is clipped to what the buffer holds.
+    delay is clipped to what the buffer holds. Reading before writing lets the write that follows be
+    the buffer's last use in a step, so XLA updates it in place instead of copying it.
     """
     length = buffer.shape[0]
-    buffer = buffer.at[k % length].set(value)
     steps = jnp.clip(delay / dt, 0.0, float(length - 2))
     whole = jnp.floor(steps)
     frac = steps - whole
     i0 = (k - whole.astype(k.dtype)) % length
     i1 = (i0 - 1) % length
-    return buffer, (1.0 - frac) * buffer[i0] + frac * buffer[i1]
+    b0, b1, replaced = buffer[jnp.stack([i0, i1, k % length])]  # one read of the old buffer
+    newest = jnp.where(whole == 0.0, value, b0)  # i0 = k: the sample being written now
+    return (1.0 - frac) * newest + frac * b1, replaced
+
+
+def delay_write(buffer: jax.Array, k: jax.Array, value: jax.Array) -> jax.Array:
+    """Store the sample of step k."""
+    return buffer.at[k % buffer.shape[0]].set(value)
+
+
+def delay_step(buffer: jax.Array, k: jax.Array, value: jax.Array, delay: jax.Array, dt: float) -> tuple[jax.Array, jax.Array]:
+    """Write the sample at step k and read the signal delay seconds ago: (buffer, value(t_k − delay))."""
+    delayed, _ = delay_read(buffer, k, value, delay, dt)
+    return delay_write(buffer, k, value), delayed

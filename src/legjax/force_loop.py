@@ -14,6 +14,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from legjax.linalg import vdot
 from legjax.plant import L, ReducedTerms
 
 # Each row is one saturation pattern σ: 0 free, +1 clipped at +limit, −1 clipped at −limit.
@@ -36,7 +37,7 @@ def _safe_divide(num: jax.Array, den: jax.Array) -> jax.Array:
 def _force_row(terms: ReducedTerms) -> jax.Array:
     """n = J P with P = I − M L Lᵀ / M_L, so that (J Jᵀ) f = n·(τ + d − C L θ̇1 − G) (Eqs. 5, 8)."""
     Lv = jnp.asarray(L, dtype=terms.M.dtype)
-    return terms.J - (terms.J @ terms.ML) / terms.M_L * Lv
+    return terms.J - vdot(terms.J, terms.ML) / terms.M_L * Lv
 
 
 def solve_force_loop(
@@ -62,9 +63,9 @@ def solve_force_loop(
     closest to the unsaturated solution is taken; docs/model.md records this choice.
     """
     n = _force_row(terms)
-    jjt = terms.J @ terms.J
+    jjt = vdot(terms.J, terms.J)
     load = d - terms.CL * dtheta1 - terms.G
-    f_free = _safe_divide(n @ (tau_a + load), jjt - n @ tau_b)
+    f_free = _safe_divide(vdot(n, tau_a + load), jjt - vdot(n, tau_b))
     if not saturate:
         tau = tau_a + tau_b * f_free
         return ForceLoopSolution(f_free, tau, tau)
@@ -72,7 +73,7 @@ def solve_force_loop(
     sigma = jnp.asarray(_PATTERNS, dtype=tau_a.dtype)  # (9, 2)
     free = 1.0 - jnp.abs(sigma)
     n_row = n[None, :]
-    num = n @ load + jnp.sum(free * n_row * tau_a[None, :], axis=1) + torque_limit * jnp.sum((1.0 - free) * n_row * sigma, axis=1)
+    num = vdot(n, load) + jnp.sum(free * n_row * tau_a[None, :], axis=1) + torque_limit * jnp.sum((1.0 - free) * n_row * sigma, axis=1)
     den = jjt - jnp.sum(free * n_row * tau_b[None, :], axis=1)
     f = _safe_divide(num, den)  # (9,)
     tau_cmd = tau_a[None, :] + tau_b[None, :] * f[:, None]  # (9, 2)

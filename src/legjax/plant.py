@@ -10,6 +10,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from legjax.linalg import vdot
+
 # θ̇ = L θ̇1 (Eq. 12). L is constant on the constraint, so L̇ = 0 in Eq. (5).
 L = (1.0, -2.0)
 
@@ -49,26 +51,52 @@ def joint_state(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     return theta, dtheta
 
 
-def mass_matrix(plant: PlantParams, theta: jax.Array) -> jax.Array:
+class Trig(NamedTuple):
+    """cos θ2, sin θ2, cos θ1, sin θ1, cos(θ1 + θ2), sin(θ1 + θ2): all that Eq. (3) needs of θ."""
+
+    c2: jax.Array
+    s2: jax.Array
+    c1: jax.Array
+    s1: jax.Array
+    c12: jax.Array
+    s12: jax.Array
+
+
+def trig(theta: jax.Array) -> Trig:
+    """The trigonometry of any joint angles θ (2,)."""
+    return Trig(jnp.cos(theta[1]), jnp.sin(theta[1]), jnp.cos(theta[0]), jnp.sin(theta[0]),
+                jnp.cos(theta[0] + theta[1]), jnp.sin(theta[0] + theta[1]))  # fmt: skip
+
+
+def constrained_trig(theta1: jax.Array) -> Trig:
+    """The same on the constraint θ2 = π − 2θ1, from sin θ1 and cos θ1 alone:
+    cos θ2 = −cos 2θ1, sin θ2 = sin 2θ1, cos(θ1 + θ2) = −cos θ1, sin(θ1 + θ2) = sin θ1.
+    Two transcendental calls instead of six per evaluation (docs/performance.md)."""
+    c1, s1 = jnp.cos(theta1), jnp.sin(theta1)
+    return Trig(s1 * s1 - c1 * c1, 2.0 * s1 * c1, c1, s1, -c1, s1)
+
+
+def mass_matrix(plant: PlantParams, theta: jax.Array, tr: Trig | None = None) -> jax.Array:
     """M(θ) of Eq. (3), (2, 2)."""
+    tr = trig(theta) if tr is None else tr
     p1, p2, p3 = plant.p[0], plant.p[1], plant.p[2]
-    c2 = jnp.cos(theta[1])
-    m12 = p2 + p3 * c2
-    return jnp.stack([jnp.stack([p1 + p2 + 2.0 * p3 * c2, m12]), jnp.stack([m12, p2])])
+    m12 = p2 + p3 * tr.c2
+    return jnp.stack([jnp.stack([p1 + p2 + 2.0 * p3 * tr.c2, m12]), jnp.stack([m12, p2])])
 
 
-def coriolis_matrix(plant: PlantParams, theta: jax.Array, dtheta: jax.Array) -> jax.Array:
+def coriolis_matrix(plant: PlantParams, theta: jax.Array, dtheta: jax.Array, tr: Trig | None = None) -> jax.Array:
     """C(θ, θ̇) of Eq. (3), (2, 2)."""
-    h = plant.p[2] * jnp.sin(theta[1])
+    tr = trig(theta) if tr is None else tr
+    h = plant.p[2] * tr.s2
     zero = jnp.zeros_like(h)
     return jnp.stack([jnp.stack([-2.0 * h * dtheta[1], -h * dtheta[1]]), jnp.stack([h * dtheta[0], zero])])
 
 
-def gravity(plant: PlantParams, theta: jax.Array) -> jax.Array:
+def gravity(plant: PlantParams, theta: jax.Array, tr: Trig | None = None) -> jax.Array:
     """G(θ) of Eq. (3), (2,) in N·m."""
+    tr = trig(theta) if tr is None else tr
     p4, p5 = plant.p[3], plant.p[4]
-    c12 = jnp.cos(theta[0] + theta[1])
-    return jnp.stack([p4 * plant.g * jnp.cos(theta[0]) + p5 * plant.g * c12, p5 * plant.g * c12])
+    return jnp.stack([p4 * plant.g * tr.c1 + p5 * plant.g * tr.c12, p5 * plant.g * tr.c12])
 
 
 def constraint(plant: PlantParams, theta: jax.Array) -> jax.Array:
@@ -76,13 +104,13 @@ def constraint(plant: PlantParams, theta: jax.Array) -> jax.Array:
     return plant.l * jnp.cos(theta[0]) + plant.l * jnp.cos(theta[0] + theta[1])
 
 
-def jacobian(plant: PlantParams, theta: jax.Array) -> jax.Array:
+def jacobian(plant: PlantParams, theta: jax.Array, tr: Trig | None = None) -> jax.Array:
     """J(θ) = ∂Ψ/∂θ, the (2,) row [−l1 sin θ1 − l2 sin(θ1+θ2), −l2 sin(θ1+θ2)] (m).
 
     The paper prints the scalar sum of these entries; only the row satisfies J·L = 0 (Property 2).
     """
-    s12 = jnp.sin(theta[0] + theta[1])
-    return jnp.stack([-plant.l * jnp.sin(theta[0]) - plant.l * s12, -plant.l * s12])
+    tr = trig(theta) if tr is None else tr
+    return jnp.stack([-plant.l * tr.s1 - plant.l * tr.s12, -plant.l * tr.s12])
 
 
 class ReducedTerms(NamedTuple):
@@ -101,17 +129,23 @@ class ReducedTerms(NamedTuple):
 def reduced_terms(plant: PlantParams, x: jax.Array) -> ReducedTerms:
     """Evaluate M, C L, G, J and M_L = LᵀML at the reduced state x = (θ1, θ̇1)."""
     theta, dtheta = joint_state(x)
-    M = mass_matrix(plant, theta)
-    Lv = jnp.asarray(L, dtype=M.dtype)
-    ML = M @ Lv
-    CL = coriolis_matrix(plant, theta, dtheta) @ Lv
-    return ReducedTerms(theta, dtheta, M, ML, CL, gravity(plant, theta), jacobian(plant, theta), Lv @ ML)
+    tr = constrained_trig(x[0])
+    M = mass_matrix(plant, theta, tr)
+    # M L, C L and LᵀML straight from the entries, with L = [1, −2]ᵀ: the same sums as M @ L, without
+    # materialising M and C inside the loop (only MPC uses M itself).
+    p1, p2, p3 = plant.p[0], plant.p[1], plant.p[2]
+    m11, m12 = p1 + p2 + 2.0 * p3 * tr.c2, p2 + p3 * tr.c2
+    ML = jnp.stack([m11 - 2.0 * m12, m12 - 2.0 * p2])
+    h = p3 * tr.s2
+    CL = jnp.stack([jnp.zeros_like(h), h * dtheta[0]])  # C @ L: row 1 is −2hθ̇2 + 2hθ̇2 = 0
+    M_L = ML[0] - 2.0 * ML[1]
+    return ReducedTerms(theta, dtheta, M, ML, CL, gravity(plant, theta, tr), jacobian(plant, theta, tr), M_L)
 
 
 def reduced_acceleration(terms: ReducedTerms, dtheta1: jax.Array, tau_total: jax.Array) -> jax.Array:
     """θ̈1 from Eq. (5): M_L θ̈1 = Lᵀ(τ + d) − Lᵀ C L θ̇1 − Lᵀ G, with tau_total = τ + d (N·m)."""
     Lv = jnp.asarray(L, dtype=terms.M.dtype)
-    return Lv @ (tau_total - terms.CL * dtheta1 - terms.G) / terms.M_L
+    return vdot(Lv, tau_total - terms.CL * dtheta1 - terms.G) / terms.M_L
 
 
 def safe_divide_by_jjt(numerator: jax.Array, J: jax.Array) -> jax.Array:
@@ -119,7 +153,7 @@ def safe_divide_by_jjt(numerator: jax.Array, J: jax.Array) -> jax.Array:
 
     The double `where` keeps the untaken branch's gradient finite as well as its value.
     """
-    jjt = J @ J
+    jjt = vdot(J, J)
     ok = jjt > _JJ_EPS
     return numerator / jnp.where(ok, jjt, _JJ_EPS)
 
@@ -130,7 +164,7 @@ def contact_force(terms: ReducedTerms, dtheta1: jax.Array, ddtheta1: jax.Array, 
     v is parallel to Jᵀ by construction, so this least-squares form equals either row of Eq. (9)/(10).
     """
     v = tau_total - terms.ML * ddtheta1 - terms.CL * dtheta1 - terms.G
-    return safe_divide_by_jjt(terms.J @ v, terms.J)
+    return safe_divide_by_jjt(vdot(terms.J, v), terms.J)
 
 
 def plant_derivative(plant: PlantParams, x: jax.Array, tau_total: jax.Array) -> jax.Array:

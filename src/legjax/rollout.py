@@ -30,6 +30,7 @@ from legjax.controllers.smc import smc_torque
 from legjax.controllers.smith_predictor import smith_measurement
 from legjax.disturbance import disturbance
 from legjax.force_loop import solve_force_loop
+from legjax.linalg import matvec
 from legjax.plant import joint_state, reduced_terms, rk4_step
 from legjax.reference import reference
 from legjax.sensor import sensor_at_rest, sensor_discrete
@@ -144,52 +145,66 @@ def _initial_state(config: Config, params: Params, pre: _Precomputed) -> LoopSta
 def _outer_loop(config: Config, params: Params, pre: _Precomputed, state: LoopState, k: jax.Array, ref):
     """The LADRC loop of Eqs. (24)-(31): measurement, LESO, command and the delayed command.
 
-    Returns (u, measurement, next-state updates): u is the SMC's position reference θ1d* (after the
-    control delay), measurement what the LESO sees at t_k.
+    Returns (u, measurement, next-state updates, delay-line writes): u is the SMC's position
+    reference θ1d* (after the control delay), measurement what the LESO sees at t_k; each write is
+    (the sample of step k, the sample it replaces), applied by `_freeze`.
     """
     dt = config.dt
     x = state.x
-    nxt = {}
+    nxt, writes = {}, {}
     sensed = state.sensor[0] if config.sensor else x[0]
     y = sensed
     if state.sensor_buffer.shape[0]:
-        nxt["sensor_buffer"], y = delay_line.delay_step(state.sensor_buffer, k, sensed, params.sensor_delay, dt)
+        y, replaced = delay_line.delay_read(state.sensor_buffer, k, sensed, params.sensor_delay, dt)
+        writes["sensor_buffer"] = (sensed, replaced)
     if config.sensor:
         phi, gamma = pre.sensor
-        nxt["sensor"] = phi @ state.sensor + gamma * x[0]
+        nxt["sensor"] = matvec(phi, state.sensor) + gamma * x[0]
     measurement = y
     if config.scheme == "sp":
         source = x[0] if config.predictor == "oracle" else state.model_x[0]
         y_hat = state.predictor_sensor[0] if config.sensor else source
         y_hat_delayed = y_hat
         if state.predictor_buffer.shape[0]:
-            nxt["predictor_buffer"], y_hat_delayed = delay_line.delay_step(state.predictor_buffer, k, y_hat, params.predictor_delay, dt)
+            y_hat_delayed, replaced = delay_line.delay_read(state.predictor_buffer, k, y_hat, params.predictor_delay, dt)
+            writes["predictor_buffer"] = (y_hat, replaced)
         if config.sensor:
             phi, gamma = pre.predictor_sensor
-            nxt["predictor_sensor"] = phi @ state.predictor_sensor + gamma * source
+            nxt["predictor_sensor"] = matvec(phi, state.predictor_sensor) + gamma * source
         measurement = smith_measurement(y, y_hat, y_hat_delayed)
     u_cmd = ladrc_control(params.gains.ladrc, pre.beta_c, state.z, ref.theta1)
     u = u_cmd
     if state.control_buffer.shape[0]:
-        nxt["control_buffer"], u = delay_line.delay_step(state.control_buffer, k, u_cmd, params.control_delay, dt)
+        u, replaced = delay_line.delay_read(state.control_buffer, k, u_cmd, params.control_delay, dt)
+        writes["control_buffer"] = (u_cmd, replaced)
     # The LESO is driven by the command the LADRC issued (Eq. 24), not by its delayed copy.
     nxt["z"] = leso_update(pre.leso, state.z, u_cmd, measurement)
     if config.scheme == "sp" and config.predictor == "model":
         model = _inner_loop(config, params, params.nominal, state.model_x, ref, u, jnp.zeros(2, dtype=x.dtype))
         nxt["model_x"] = rk4_step(params.nominal, state.model_x, model.tau_applied, dt)
-    return u, measurement, nxt
+    return u, measurement, nxt, writes
 
 
-def _step(config: Config, params: Params, pre: _Precomputed, key: jax.Array, state: LoopState, k: jax.Array):
+def _freeze(old: LoopState, new: LoopState, writes: dict, frozen: jax.Array, k: jax.Array) -> LoopState:
+    """`new`, or `old` where frozen; each delay line gets its step-k sample, or keeps the one it
+    held in that slot where frozen. The write is each buffer's last use in the step, so XLA updates
+    it in place: O(1) per step rather than a copy of the buffer (docs/performance.md)."""
+    out = {name: jnp.where(frozen, getattr(old, name), getattr(new, name)) for name in LoopState._fields if name not in writes}
+    for name, (sample, replaced) in writes.items():
+        out[name] = delay_line.delay_write(getattr(old, name), k, jnp.where(frozen, replaced, sample))
+    return LoopState(**out)
+
+
+def _step(config: Config, params: Params, pre: _Precomputed, state: LoopState, inputs: tuple[jax.Array, jax.Array]):
+    k, d = inputs  # the sample index and the disturbance held over this step
     dt = config.dt
     t = k.astype(params.x0.dtype) * dt
     ref = reference(params.reference, t)
-    d = disturbance(config.disturbance, params.disturbance, key, k, dt)
     x = state.x
     if config.scheme in LADRC_SCHEMES:
-        u, measurement, nxt = _outer_loop(config, params, pre, state, k, ref)
+        u, measurement, nxt, writes = _outer_loop(config, params, pre, state, k, ref)
     else:
-        u, measurement, nxt = ref.theta1, x[0], {}
+        u, measurement, nxt, writes = ref.theta1, x[0], {}, {}
     loop = _inner_loop(config, params, params.plant, x, ref, u, d)
     nxt["x"] = rk4_step(params.plant, x, loop.tau_applied + d, dt)
 
@@ -200,15 +215,12 @@ def _step(config: Config, params: Params, pre: _Precomputed, key: jax.Array, sta
     bad = bad & (k <= config.n_steps)
     newly = bad & ~state.diverged
     frozen = state.diverged | bad | (k > config.n_steps)
-    new_state = jax.tree_util.tree_map(lambda old, new: jnp.where(frozen, old, new), state, candidate)
+    new_state = _freeze(state, candidate, writes, frozen, k)
     new_state = new_state._replace(diverged=state.diverged | bad, t_diverged=jnp.where(newly, t + dt, state.t_diverged))
 
-    theta, dtheta = joint_state(x)
-    sample = dict(
-        t=t, theta=theta, dtheta=dtheta, theta_ref=ref.theta, f=loop.f, f_ref=ref.f,
-        tau=loop.tau_cmd, tau_applied=loop.tau_applied, d=d,
-        regular=jnp.abs(jnp.sin(x[0])) >= config.s_min, theta1_star=u, measurement=measurement,
-    )  # fmt: skip
+    # One packed row per step, one write per step: every other output follows from k, x and the
+    # inputs, and `_rollout` derives it after the loop (docs/performance.md).
+    sample = jnp.stack([x[0], x[1], loop.f, *loop.tau_cmd, *loop.tau_applied, u, measurement])
     return new_state, sample
 
 
@@ -224,20 +236,21 @@ def _precompute(config: Config, params: Params) -> _Precomputed:
     )
 
 
-def _scan(step, state: LoopState, n_samples: int, segment: int | None):
-    """`lax.scan` over k = 0 … n_samples − 1; with `segment`, a scan of `jax.checkpoint`-ed segments.
+def _scan(step, state: LoopState, d: jax.Array, n_samples: int, segment: int | None):
+    """`lax.scan` over k = 0 … n_samples − 1 with the disturbances d (n_samples, 2); with `segment`,
+    a scan of `jax.checkpoint`-ed segments.
 
     Reverse mode then stores one carry per segment and recomputes each segment's steps on the way
     back, so memory grows like n/segment + segment instead of n (segment ≈ √n is the optimum).
     """
     if not segment:
-        return jax.lax.scan(step, state, jnp.arange(n_samples))
+        return jax.lax.scan(step, state, (jnp.arange(n_samples), d))
     n_segments = -(-n_samples // segment)
     ks = jnp.arange(n_segments * segment).reshape(n_segments, segment)
+    padded = jnp.concatenate([d, jnp.zeros((n_segments * segment - n_samples, 2), d.dtype)])
     inner = jax.checkpoint(lambda carry, seg: jax.lax.scan(step, carry, seg))
-    final, samples = jax.lax.scan(inner, state, ks)
-    flat = jax.tree_util.tree_map(lambda a: a.reshape((n_segments * segment,) + a.shape[2:])[:n_samples], samples)
-    return final, flat
+    final, samples = jax.lax.scan(inner, state, (ks, padded.reshape(n_segments, segment, 2)))
+    return final, samples.reshape((n_segments * segment,) + samples.shape[2:])[:n_samples]
 
 
 @functools.partial(jax.jit, static_argnums=(0, 3))
@@ -245,9 +258,20 @@ def _rollout(config: Config, params: Params, key: jax.Array, checkpoint: int | N
     params = jax.tree_util.tree_map(jnp.asarray, params)
     pre = _precompute(config, params)
     state = _initial_state(config, params, pre)
-    step = functools.partial(_step, config, params, pre, key)
-    final, samples = _scan(step, state, config.n_steps + 1, checkpoint)
-    return Trajectory(**samples, diverged=final.diverged, t_diverged=final.t_diverged)
+    # Every step's disturbance is drawn up front, in one vectorised call: random bits inside the loop
+    # would cost more than the rest of a step (docs/performance.md).
+    n_samples = config.n_steps + 1
+    d = jax.vmap(lambda k: disturbance(config.disturbance, params.disturbance, key, k, config.dt))(jnp.arange(n_samples))
+    step = functools.partial(_step, config, params, pre)
+    final, rows = _scan(step, state, d, n_samples, checkpoint)
+    t = jnp.arange(n_samples).astype(params.x0.dtype) * config.dt
+    ref = jax.vmap(lambda t: reference(params.reference, t))(t)
+    theta, dtheta = jax.vmap(joint_state)(rows[:, 0:2])
+    return Trajectory(
+        t=t, theta=theta, dtheta=dtheta, theta_ref=ref.theta, f=rows[:, 2], f_ref=ref.f, tau=rows[:, 3:5],
+        tau_applied=rows[:, 5:7], d=d, regular=jnp.abs(jnp.sin(rows[:, 0])) >= config.s_min, theta1_star=rows[:, 7],
+        measurement=rows[:, 8], diverged=final.diverged, t_diverged=final.t_diverged,
+    )  # fmt: skip
 
 
 def default_checkpoint(config: Config) -> int:

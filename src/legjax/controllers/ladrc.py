@@ -13,6 +13,7 @@ import jax.numpy as jnp
 
 from legjax.controllers.smc import SMCGains
 from legjax.discretize import discretize
+from legjax.linalg import matvec, vdot
 
 
 class LADRCGains(NamedTuple):
@@ -95,9 +96,9 @@ def leso_discrete(gains: LADRCGains, order: int, dt: float, method: str) -> Disc
 
 
 def leso_update(leso: DiscreteLESO, z: jax.Array, u: jax.Array, y: jax.Array) -> jax.Array:
-    return leso.phi @ z + leso.gamma_u * u + leso.gamma_y * y
+    return matvec(leso.phi, z) + leso.gamma_u * u + leso.gamma_y * y
 
 
 def ladrc_control(gains: LADRCGains, beta_c: jax.Array, z: jax.Array, r: jax.Array) -> jax.Array:
     """Eq. (27): u = −(1/b0)(β_c(1)(ẑ1 − r) + Σ_{i≥2} β_c(i) ẑ_i), r the reference θ1d (rad)."""
-    return -(beta_c[0] * (z[0] - r) + beta_c[1:] @ z[1:]) / gains.b0
+    return -(beta_c[0] * (z[0] - r) + vdot(beta_c[1:], z[1:])) / gains.b0

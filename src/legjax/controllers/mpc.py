@@ -5,6 +5,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from legjax.linalg import matvec
 from legjax.plant import ReducedTerms
 
 
@@ -37,5 +38,5 @@ def mpc_torque(gains: MPCGains, terms: ReducedTerms, theta_d: jax.Array, f_d: ja
     """
     v = gains.k3 * theta_d - gains.k1 * terms.theta - gains.k2 * terms.dtheta
     c_dtheta = terms.CL * terms.dtheta[0]  # C θ̇ = C L θ̇1 on the constraint
-    tau = terms.M @ v + c_dtheta + terms.G + terms.J * f_d
+    tau = matvec(terms.M, v) + c_dtheta + terms.G + terms.J * f_d
     return tau, jnp.zeros_like(tau)

@@ -1,0 +1,63 @@
+"""`python -m legjax.bench [--json FILE] [--quick]`: one table of legjax against its peers, in one process.
+
+On a CPU the command makes one XLA host device per core (unless XLA_FLAGS already sets
+--xla_force_host_platform_device_count), so the batch figures use every core, as Numba's prange does.
+"""
+
+import os
+import sys
+import time
+
+from legjax._cli import ArgumentParser, UsageError, enable_float64, fail
+
+PROG = "python -m legjax.bench"
+
+
+def _parser() -> ArgumentParser:
+    p = ArgumentParser(prog=PROG, description="Benchmark legjax against a NumPy loop, SciPy's solve_ivp and a Numba loop.")
+    p.add_argument("--json", default=None, help="also write the table, the raw figures and the machine to this .json")
+    p.add_argument("--quick", action="store_true", help="short horizons and small batches: checks that every figure is produced")
+    p.add_argument("--quiet", action="store_true", help="print only the table")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = _parser().parse_args(argv)
+        if args.json is not None:
+            from legjax.io import check_output_path
+
+            check_output_path(args.json, (".json",), "--json")
+    except (UsageError, ValueError) as err:
+        return fail(PROG, str(err))
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={os.cpu_count() or 1}".strip()
+    enable_float64()
+    from legjax.bench import report, suite
+
+    setup = suite.QUICK if args.quick else suite.FULL
+    log = (lambda msg: None) if args.quiet else (lambda msg: print(f"bench: {msg}", file=sys.stderr, flush=True))
+    started = time.perf_counter()
+    figures = {}
+    figures.update(suite.compile_figures(setup, log))
+    figures.update(suite.rollout_figures(setup, log))
+    figures.update(suite.peer_figures(setup, log))
+    figures.update(suite.gradient_figures(setup, log))
+    rows, targets = report.table(figures, setup)
+    print(report.markdown(rows, targets, setup, suite.machine()))
+    if args.json is not None:
+        from legjax.io import write_json
+
+        write_json(args.json, {
+            "command": " ".join([PROG] + (argv if argv is not None else sys.argv[1:])),
+            "machine": suite.machine(), "versions": suite.versions(), "dtype": "float64",
+            "setup": setup._asdict(), "figures": figures, "table": rows, "targets": targets,
+            "elapsed_s": time.perf_counter() - started,
+        })  # fmt: skip
+    log(f"done in {time.perf_counter() - started:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,83 @@
+"""The bench table and the targets of issue 5, from the raw figures of `suite`."""
+
+import math
+
+from legjax.bench.suite import Setup
+
+NA = None  # a peer that does not run this figure
+
+
+def _row(figure: str, unit: str, legjax, numpy=NA, solve_ivp=NA, numba=NA, note: str = "") -> dict:
+    return {"figure": figure, "unit": unit, "legjax": legjax, "numpy": numpy, "solve_ivp": solve_ivp, "numba": numba, "note": note}
+
+
+def table(f: dict, setup: Setup) -> tuple[list[dict], list[dict]]:
+    T = f"{setup.T:g} s"
+    has_numba = "numba_rollout_s" in f
+    scaled = f"NumPy and solve_ivp timed over {f['peer_T']:g} s and scaled to {T}" if f["peer_T"] != setup.T else ""
+    ms = 1e3
+    rows = [
+        _row(f"one smc rollout, {T}", "ms", f["smc_rollout_s"] * ms, f["numpy_rollout_s"] * ms, f.get("solve_ivp_rollout_s", math.nan) * ms,
+             f["numba_rollout_s"] * ms if has_numba else NA, scaled),
+        _row(f"one sp rollout, {T}", "ms", f["sp_rollout_s"] * ms),
+        _row(f"{f['smc_batch']} smc rollouts", "M steps/s", f["smc_batch_steps_per_s"] / 1e6,
+             f["smc_steps"] / f["numpy_rollout_s"] / 1e6, f["smc_steps"] / f.get("solve_ivp_rollout_s", math.nan) / 1e6,
+             f["numba_batch_steps_per_s"] / 1e6 if has_numba else NA, f"legjax: sharded vmap, chunks of {f['smc_batch_chunk']}; NumPy, solve_ivp: one rollout after another"),
+        _row(f"{f['sp_batch']} sp rollouts", "M steps/s", f["sp_batch_steps_per_s"] / 1e6, note=f"sharded vmap, chunks of {f['sp_batch_chunk']}"),
+    ]  # fmt: skip
+    for T_grad in f["grad_T"]:
+        loss = f[f"grad_loss_T{T_grad:g}_s"]
+        for mode in ("reverse", "forward"):
+            if f"grad_{mode}_T{T_grad:g}_s" not in f:
+                continue
+            s = f[f"grad_{mode}_T{T_grad:g}_s"]
+            rows.append(_row(f"sp loss gradient, {mode} mode, T = {T_grad:g} s", "s", s, note=f"{s / loss:.2f}× the loss ({loss:.2f} s); {f[f'grad_{mode}_T{T_grad:g}_temp_mb']:.0f} MB XLA temp"))
+    schemes = {k.removeprefix("compile_").removesuffix("_s"): v for k, v in f.items() if k.startswith("compile_")}
+    slowest = max(schemes, key=schemes.get)
+    rows.append(_row("compile one rollout, slowest scheme", "s", schemes[slowest], numba=f.get("numba_compile_s", NA) if has_numba else NA,
+                     note=f"{slowest}; " + ", ".join(f"{k} {v:.1f}" for k, v in schemes.items())))
+    batch = {k: v for k, v in f.items() if k.endswith("_batch_compile_s") and not k.startswith("numba")}
+    rows.append(_row("compile a sharded batch, slowest", "s", max(batch.values()), numba=f.get("numba_batch_compile_s", NA) if has_numba else NA, note=max(batch, key=batch.get).removesuffix("_batch_compile_s")))
+    grads = {k: v for k, v in f.items() if k.startswith("grad_") and k.endswith("_compile_s")}
+    rows.append(_row("compile a loss gradient, slowest", "s", max(grads.values()), note=max(grads, key=grads.get).removesuffix("_compile_s")))
+
+    T_lo, T_hi = f["grad_T"][0], f["grad_T"][-1]
+    mem_lo, mem_hi = f[f"grad_reverse_T{T_lo:g}_temp_mb"], f[f"grad_reverse_T{T_hi:g}_temp_mb"]
+    targets = [
+        {"target": "one smc rollout ≤ 1.5× the Numba loop's time", "value": f["smc_rollout_s"] / f["numba_rollout_s"] if has_numba else None, "limit": 1.5, "better": "lower"},
+        {"target": f"{f['smc_batch']}-rollout smc batch ≥ 2× the Numba prange batch's steps/s", "value": f["smc_batch_steps_per_s"] / f["numba_batch_steps_per_s"] if has_numba else None, "limit": 2.0, "better": "higher"},
+        {"target": "one sp rollout ≤ 3× one smc rollout", "value": f["sp_rollout_s"] / f["smc_rollout_s"], "limit": 3.0, "better": "lower"},
+        {"target": f"sp loss gradient (reverse, the tuner's default) ≤ 5× the loss, T = {T_hi:g} s", "value": f[f"grad_reverse_T{T_hi:g}_s"] / f[f"grad_loss_T{T_hi:g}_s"], "limit": 5.0, "better": "lower"},
+        {"target": f"reverse-mode memory grows less than the horizon (T {T_lo:g} → {T_hi:g} s: ×{T_hi / T_lo:g})", "value": mem_hi / mem_lo, "limit": T_hi / T_lo, "better": "lower"},
+        {"target": "compile time of any scheme's rollout < 10 s", "value": schemes[slowest], "limit": 10.0, "better": "lower"},
+    ]  # fmt: skip
+    for t in targets:
+        v = t["value"]
+        t["met"] = None if v is None else (v <= t["limit"] if t["better"] == "lower" else v >= t["limit"])
+    return rows, targets
+
+
+def _cell(v) -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, float) and math.isnan(v):
+        return "n/a"
+    return f"{v:.3g}" if isinstance(v, float) else str(v)
+
+
+def markdown(rows: list[dict], targets: list[dict], setup: Setup, machine: dict) -> str:
+    lines = [
+        f"legjax bench: {machine['cpu']}, {machine['cores']} cores, {len(machine['devices'])} {machine['platform']} device(s), float64, "
+        f"medians of {setup.repeats} repeats after compilation",
+        "",
+        "| figure | unit | legjax | NumPy loop | solve_ivp | Numba | note |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        numba = r["numba"] if r["numba"] is not None or "smc" not in r["figure"] else "not installed"
+        lines.append(f"| {r['figure']} | {r['unit']} | {_cell(r['legjax'])} | {_cell(r['numpy'])} | {_cell(r['solve_ivp'])} | {_cell(numba)} | {r['note']} |")
+    lines += ["", "| target | measured | limit | met |", "|---|---|---|---|"]
+    for t in targets:
+        met = "n/a (no Numba)" if t["met"] is None else ("yes" if t["met"] else "no")
+        lines.append(f"| {t['target']} | {_cell(t['value'])} | {t['limit']:g} | {met} |")
+    return "\n".join(lines)

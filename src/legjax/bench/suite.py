@@ -1,0 +1,233 @@
+"""What `python -m legjax.bench` measures, each figure a median of repeats after compilation.
+
+All figures come from one process on one machine. legjax's batch runs are sharded over every
+visible device (on a CPU the command makes one XLA host device per core); the Numba batch uses
+`prange` over the same cores.
+"""
+
+import os
+import platform
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+import legjax
+from legjax.bench import peers
+
+
+class Setup(NamedTuple):
+    T: float  # horizon (s)
+    batch: int  # rollouts per batch figure
+    repeats: int
+    peer_T: float  # horizon of the slow peers (NumPy loop, solve_ivp); their times are scaled to T
+    grad_batch: int  # seeds in the tuning loss
+    grad_T: tuple[float, ...]  # horizons of the gradient memory figures
+
+
+FULL = Setup(T=30.0, batch=1024, repeats=5, peer_T=30.0, grad_batch=4, grad_T=(10.0, 30.0))
+# Rollouts per compiled batch call, as `python -m legjax.mc` runs them: the trajectories of a call
+# are held in memory (2 MB per 30 s rollout), so a whole 1024-batch would stream 2 GB per step block.
+CHUNK = 256
+QUICK = Setup(T=3.0, batch=8, repeats=2, peer_T=0.2, grad_batch=1, grad_T=(3.0, 6.0))
+
+
+def median_time(fn: Callable[[], object], repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def compile_time(jitted, *args):
+    t0 = time.perf_counter()
+    compiled = jitted.lower(*args).compile()
+    return compiled, time.perf_counter() - t0
+
+
+def temp_memory_mb(compiled) -> float:
+    """XLA's own count of the compiled program's temporary buffers (MB): deterministic, unlike RSS."""
+    analysis = compiled.memory_analysis()
+    return getattr(analysis, "temp_size_in_bytes", float("nan")) / 1e6
+
+
+def machine() -> dict:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            names = [line.split(":", 1)[1].strip() for line in fh if line.startswith("model name")]
+        cpu = names[0] if names else cpu
+    except OSError:
+        pass
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:
+        cores = os.cpu_count()
+    return {"cpu": cpu, "cores": cores, "platform": jax.default_backend(), "devices": [str(d) for d in jax.devices()], "python": sys.version.split()[0]}
+
+
+def _scipy():
+    try:
+        import scipy
+    except ImportError:
+        return None
+    return scipy
+
+
+def versions() -> dict:
+    import optax
+
+    scipy = _scipy()
+    return {
+        "legjax": legjax.__version__, "jax": jax.__version__, "optax": optax.__version__, "numpy": np.__version__,
+        "scipy": scipy.__version__ if scipy else None, "numba": peers.numba.__version__ if peers.numba is not None else None,
+    }  # fmt: skip
+
+
+def _sharded_ise(config, params, n_devices: int):
+    """jit(vmap) of ISE θ1 over PRNG keys, the batch sharded over a 1-D device mesh."""
+    mesh = Mesh(np.asarray(jax.devices()[:n_devices]), ("batch",))
+    sharding = NamedSharding(mesh, PartitionSpec("batch"))
+
+    def ise(key):
+        traj = legjax.rollout(config, params, key)
+        return legjax.compute_metrics(traj, config.dt)["ise_theta1"]
+
+    return jax.jit(jax.vmap(ise), in_shardings=sharding, out_shardings=sharding)
+
+
+def rollout_figures(setup: Setup, log) -> dict:
+    """Single rollouts, batches and compile times of smc and sp."""
+    out = {}
+    for scheme in ("smc", "sp"):
+        config, params = legjax.configure(scheme, T=setup.T)
+        key = jax.random.PRNGKey(0)
+        compiled, _ = compile_time(jax.jit(legjax.rollout, static_argnums=0), config, params, key)  # timed by compile_figures
+        out[f"{scheme}_rollout_s"] = median_time(lambda: compiled(params, key), setup.repeats)
+        out[f"{scheme}_steps"] = config.n_steps
+        log(f"{scheme}: one {setup.T:g} s rollout {out[f'{scheme}_rollout_s'] * 1e3:.1f} ms")
+
+        n_dev = len(jax.devices())
+        batch = -(-setup.batch // n_dev) * n_dev
+        chunk = min(batch, -(-CHUNK // n_dev) * n_dev)
+        keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(-(-batch // chunk) * chunk))
+        chunks = [keys[i : i + chunk] for i in range(0, keys.shape[0], chunk)]
+        fn = _sharded_ise(config, params, n_dev)
+        compiled_batch, cb = compile_time(fn, chunks[0])
+        seconds = median_time(lambda: [compiled_batch(c) for c in chunks], max(1, setup.repeats // 2))
+        out[f"{scheme}_batch"] = batch
+        out[f"{scheme}_batch_chunk"] = chunk
+        out[f"{scheme}_batch_compile_s"] = cb
+        out[f"{scheme}_batch_s"] = seconds
+        out[f"{scheme}_batch_steps_per_s"] = keys.shape[0] * config.n_steps / seconds
+        out[f"{scheme}_batch_temp_mb"] = temp_memory_mb(compiled_batch)
+        log(f"{scheme}: {batch} rollouts in chunks of {chunk} in {seconds:.2f} s over {n_dev} device(s), "
+            f"{out[f'{scheme}_batch_steps_per_s'] / 1e6:.2f} M steps/s (compile {cb:.1f} s)")  # fmt: skip
+    return out
+
+
+def compile_figures(setup: Setup, log) -> dict:
+    """Compile time of one rollout of every scheme (lower + compile; nothing runs)."""
+    out = {}
+    for scheme in legjax.SCHEMES:
+        config, params = legjax.configure(scheme, T=setup.T)
+        _, out[f"compile_{scheme}_s"] = compile_time(jax.jit(legjax.rollout, static_argnums=0), config, params, jax.random.PRNGKey(0))
+    log("compile: " + ", ".join(f"{s} {out[f'compile_{s}_s']:.1f} s" for s in legjax.SCHEMES))
+    return out
+
+
+def peer_figures(setup: Setup, log) -> dict:
+    """The same smc problem in NumPy, solve_ivp and Numba; each checked against legjax's θ1."""
+    config, params = legjax.configure("smc", T=setup.T)
+    traj = legjax.rollout(config, params, jax.random.PRNGKey(0))
+    d = np.asarray(traj.d)
+    theta1 = np.asarray(traj.theta)[:, 0]
+    g = params.gains
+    gains = np.array([*np.asarray(g.Kp), float(g.Kf), float(g.Delta)])
+    x0, p, dt = np.asarray(params.x0), np.asarray(params.plant.p), config.dt
+    steps = config.n_steps
+    out = {"peer_T": setup.peer_T}
+    n_peer = round(setup.peer_T / dt) + 1
+    scale = steps / (n_peer - 1)
+    candidates = [("numpy", peers.numpy_rollout)]
+    if _scipy() is not None:
+        candidates.append(("solve_ivp", peers.solve_ivp_rollout))
+    else:
+        log("solve_ivp: SciPy is not installed (pip install -e '.[bench]')")
+    for name, fn in candidates:
+        result = fn(d[:n_peer], dt, x0, gains, p)
+        out[f"{name}_max_abs_dtheta1"] = float(np.max(np.abs(result - theta1[:n_peer])))
+        seconds = median_time(lambda fn=fn: fn(d[:n_peer], dt, x0, gains, p), max(1, min(3, setup.repeats)))
+        out[f"{name}_rollout_s"] = seconds * scale
+        log(f"{name}: one {setup.T:g} s rollout {out[f'{name}_rollout_s']:.2f} s (max |Δθ1| vs legjax {out[f'{name}_max_abs_dtheta1']:.1e})")
+    kernels = peers.numba_kernels()
+    if kernels is None:
+        log("numba: not installed (pip install -e '.[bench]')")
+        return out
+    single, batch_fn = kernels
+    buffer = np.empty(d.shape[0])
+    t0 = time.perf_counter()
+    single(d, dt, x0, gains, p, buffer)
+    out["numba_compile_s"] = time.perf_counter() - t0
+    out["numba_max_abs_dtheta1"] = float(np.max(np.abs(buffer - theta1)))
+    out["numba_rollout_s"] = median_time(lambda: single(d, dt, x0, gains, p, buffer), setup.repeats)
+    rng = np.random.default_rng(0)
+    n_dev = len(jax.devices())
+    batch = -(-setup.batch // n_dev) * n_dev
+    hold = np.repeat(rng.uniform(-1, 1, (batch, -(-d.shape[0] // 100), 2)), 100, axis=1)[:, : d.shape[0]]
+    ds = np.ascontiguousarray(hold)
+    t0 = time.perf_counter()
+    batch_fn(ds[:2], dt, x0, gains, p)
+    out["numba_batch_compile_s"] = time.perf_counter() - t0
+    seconds = median_time(lambda: batch_fn(ds, dt, x0, gains, p), max(1, setup.repeats // 2))
+    out["numba_batch_s"] = seconds
+    out["numba_batch_steps_per_s"] = batch * steps / seconds
+    out["numba_threads"] = peers.numba.get_num_threads()
+    log(f"numba: one rollout {out['numba_rollout_s'] * 1e3:.1f} ms; {batch} rollouts {seconds:.2f} s on {out['numba_threads']} threads")
+    return out
+
+
+def gradient_figures(setup: Setup, log) -> dict:
+    """One gradient of the sp tuning loss: forward pass, reverse (checkpointed) and forward mode."""
+    from legjax.tuning import TuneOptions, Weights, make_objective
+    from legjax.tuning.objective import batch_metrics, loss_from_metrics, normalisers
+    from legjax.tuning.optimize import keys_of
+
+    out = {}
+    for T in setup.grad_T:
+        options = TuneOptions("sp", T=T, short_T=T, batch=setup.grad_batch)
+        config, params = options.setup(T)
+        space = options.space()
+        keys = keys_of(options.train_seeds)
+        norm = normalisers(config, params, keys)
+        phi = space.encode(params.gains)
+
+        def loss(phi):
+            m = batch_metrics(config, params._replace(gains=space.decode(phi, params.gains)), keys, None)
+            return jnp.mean(loss_from_metrics(m, Weights(), norm))
+
+        fns = {
+            "loss": jax.jit(loss),
+            "reverse": make_objective(config, params, space, keys, Weights(), norm, "reverse"),
+        }
+        if T == setup.grad_T[-1]:  # forward mode stores no residuals: one horizon says what it costs
+            fns["forward"] = make_objective(config, params, space, keys, Weights(), norm, "forward")
+        for name, fn in fns.items():
+            compiled, c = compile_time(fn, phi)
+            tag = f"grad_{name}_T{T:g}"
+            out[f"{tag}_compile_s"] = c
+            out[f"{tag}_temp_mb"] = temp_memory_mb(compiled)
+            out[f"{tag}_s"] = median_time(lambda compiled=compiled: compiled(phi), max(1, min(3, setup.repeats)))
+            log(f"sp tuning loss, T = {T:g} s, {setup.grad_batch} seeds: {name} {out[f'{tag}_s']:.2f} s, {out[f'{tag}_temp_mb']:.0f} MB temp (compile {c:.1f} s)")
+    out["grad_T"] = list(setup.grad_T)
+    out["grad_batch"] = setup.grad_batch
+    out["grad_params"] = int(phi.shape[0])
+    return out

@@ -1,0 +1,44 @@
+"""`python -m legjax.bench --quick` produces every figure and target; the numbers live in its JSON."""
+
+import json
+import os
+import subprocess
+import sys
+
+ENV = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+
+
+def test_quick_bench_produces_every_figure(tmp_path):
+    out = tmp_path / "bench.json"
+    proc = subprocess.run([sys.executable, "-m", "legjax.bench", "--quick", "--quiet", "--json", str(out)],
+                          env=ENV, capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    report = json.loads(out.read_text())
+    f = report["figures"]
+    for scheme in ("smc", "sp"):
+        for name in ("rollout_s", "batch_steps_per_s", "batch_compile_s", "batch_temp_mb"):
+            assert f[f"{scheme}_{name}"] > 0, (scheme, name)
+    assert all(f[f"compile_{s}_s"] > 0 for s in ("mpc", "smc", "ladrc", "ladrc4", "sp"))
+    assert f["numpy_rollout_s"] > 0 and f["numpy_max_abs_dtheta1"] < 1e-9  # the peer solves the same problem
+    for T in f["grad_T"]:
+        assert f[f"grad_loss_T{T:g}_s"] > 0 and f[f"grad_reverse_T{T:g}_s"] > 0 and f[f"grad_reverse_T{T:g}_temp_mb"] > 0
+    assert f[f"grad_forward_T{f['grad_T'][-1]:g}_s"] > 0
+    if report["versions"]["numba"] is not None:
+        assert f["numba_max_abs_dtheta1"] < 1e-9 and f["numba_batch_steps_per_s"] > 0
+    if report["versions"]["scipy"] is not None:
+        assert f["solve_ivp_max_abs_dtheta1"] < 1e-6  # RK45, one step per dt: not the same integrator
+    assert len(report["targets"]) == 6 and all("met" in t for t in report["targets"])
+    assert report["machine"]["cores"] >= 1 and report["dtype"] == "float64"
+    # The table printed on stdout has a row per figure and a row per target.
+    rows = [line for line in proc.stdout.splitlines() if line.startswith("| ")]
+    assert len(rows) == 1 + len(report["table"]) + 1 + len(report["targets"])
+    assert rows[1].startswith("| one smc rollout") and rows[len(report["table"]) + 1].startswith("| target |")
+
+
+def test_bad_json_path_exits_2_before_anything_runs(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "legjax.bench", "--json", str(tmp_path / "bench.txt")],
+                          env=ENV, capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--json" in lines[0] and ".json" in lines[0]
+    assert list(tmp_path.iterdir()) == []
