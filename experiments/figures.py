@@ -155,8 +155,8 @@ def draw(directory: str | os.PathLike, figure: Figure, runs: dict) -> list[str]:
     written = []
     for ext in ("png", "pdf"):
         path = os.path.join(directory, f"fig{figure.number:02d}_{figure.slug}.{ext}")
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=110, format=ext)
+        with atomic_path(path) as tmp:  # no creation date in the PDF: the same run gives the same file
+            fig.savefig(tmp, dpi=110, format=ext, metadata={"CreationDate": None} if ext == "pdf" else None)
         written.append(path)
     plt.close(fig)
     return written

@@ -142,7 +142,7 @@ def _run_studies(args, out: Path, log) -> dict:
 
     import legjax
     from experiments.paper import T_SETTLE
-    from legjax.io import atomic_path
+    from legjax.io import save_npz
     from legjax.studies.montecarlo import Study, run_study
 
     results, timing = {}, {}
@@ -154,9 +154,7 @@ def _run_studies(args, out: Path, log) -> dict:
         t0 = time.perf_counter()
         samples = run_study(study)
         samples = {k: v for k, v in samples.items() if not k.startswith("band_")}
-        with atomic_path(out / "montecarlo" / f"{name}.npz") as tmp:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, **samples)
+        save_npz(out / "montecarlo" / f"{name}.npz", samples)
         results[name] = samples
         timing[name] = {"rollouts": int(samples["diverged"].shape[0]), "seconds": time.perf_counter() - t0}
         rate = float(np.mean(samples["diverged"]))

@@ -4,6 +4,7 @@ import contextlib
 import json
 import os
 import tempfile
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -60,9 +61,18 @@ def save_trajectory(path: str | os.PathLike, traj: Trajectory, metrics: dict | N
             raise RuntimeError(f"refusing to write non-finite values in {name!r}")  # a legjax bug
     if metrics is not None:
         arrays["metrics"] = np.asarray(json.dumps(metrics))
+    save_npz(path, arrays)
+
+
+def save_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> None:
+    """np.savez's format (np.load reads it), written atomically and reproducibly: the archive's
+    entries carry a fixed date, so the same arrays give the same bytes."""
     with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as archive:
+            for name, array in arrays.items():
+                info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+                with archive.open(info, "w", force_zip64=True) as fh:
+                    np.lib.format.write_array(fh, np.asanyarray(array), allow_pickle=False)
 
 
 def write_json(path: str | os.PathLike, obj) -> None:

@@ -76,7 +76,7 @@ def _run(study, out: Path, args, argv) -> int:
     import numpy as np
 
     from legjax.config import PAPER_NAMES
-    from legjax.io import atomic_path, write_json
+    from legjax.io import atomic_path, save_npz, write_json
     from legjax.studies import plots
     from legjax.studies.montecarlo import run_study, summarise
 
@@ -112,9 +112,7 @@ def _run(study, out: Path, args, argv) -> int:
     writer.writerows(rows)
     with atomic_path(out / "summary.csv") as tmp:
         tmp.write_text(buffer.getvalue())
-    with atomic_path(out / "samples.npz") as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **{k: v for k, v in samples.items() if not k.startswith("band_")})
+    save_npz(out / "samples.npz", {k: v for k, v in samples.items() if not k.startswith("band_")})
     title = f"{PAPER_NAMES[study.config.scheme]}, {study.config.disturbance} disturbance"
     plots.plot_bands(out / "bands.png", samples, study.config.dt, title)
     plots.plot_histograms(out / "histograms.png", samples, title)
