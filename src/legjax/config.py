@@ -208,6 +208,8 @@ def gains_from_dict(scheme: str, values: dict, order: int | None = None):
     for name in names:
         value = values[name]
         try:
+            if not _numeric(value):  # np.asarray would read "140" or True as a number
+                raise TypeError
             array = np.asarray(value, dtype=np.float64)
         except (TypeError, ValueError):
             raise ValueError(f"gain {name}={value!r} is not a number or a list of numbers") from None
@@ -219,6 +221,15 @@ def gains_from_dict(scheme: str, values: dict, order: int | None = None):
 
 # ---------------------------------------------------------------------------------------------
 # Validation
+
+
+def _numeric(value) -> bool:
+    """A number (not a bool or a string), or a (nested) list of them, or an array of numbers."""
+    if isinstance(value, (list, tuple)):
+        return all(_numeric(v) for v in value)
+    if isinstance(value, (np.ndarray, jax.Array)):
+        return value.dtype.kind in "iuf"
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
 
 
 def _one_of(name: str, value, allowed):
