@@ -114,3 +114,39 @@ def test_reproduce_arguments(tmp_path, capsys, monkeypatch, argv):
     assert reproduce_main(argv) == 2
     _one_line_error(capsys, "experiments.reproduce")
     assert list(tmp_path.iterdir()) == []
+
+
+CHECKPOINTS = {
+    "empty": "", "truncated": '{"format": "legjax-tune-checkpoint/1", "step": ', "a list": "[1, 2, 3]",
+    "another run": None, "wrong types": None, "NaN state": None, "binary": "\x00\xff",
+}  # fmt: skip
+
+
+def test_malformed_checkpoints_are_skipped_with_a_warning(tmp_path):
+    """load_latest falls back past every unreadable checkpoint to the newest good one, or to none."""
+    import jax
+    import optax
+
+    from legjax.tuning import checkpoint as ckpt
+
+    jax.config.update("jax_enable_x64", True)
+    def template(step):  # the optimiser state a step resumes with
+        return optax.adam(0.1).init(jax.numpy.zeros(3))
+
+    opt = template(0)
+    good = ckpt.save(tmp_path, 1, "run-a", {"phi": [0.0, 0.0, 0.0], "step": 1}, opt)
+    ckpt.save(tmp_path, 2, "run-b", {"phi": [1.0, 1.0, 1.0], "step": 2}, opt)  # "another run"
+    payload = json.loads(good.read_text())
+    bad = {"wrong types": dict(payload, step="three", opt_state="x"), "NaN state": dict(payload, opt_state=[[float("nan")]])}
+    step = 3
+    for name, text in CHECKPOINTS.items():
+        if text is None and name in bad:
+            text = json.dumps(bad[name])
+        elif text is None:
+            continue
+        (tmp_path / f"checkpoint-{step:06d}.json").write_text(text)
+        step += 1
+    state, opt_state, warnings = ckpt.load_latest(tmp_path, "run-a", template)
+    assert state is not None and state["step"] == 1, warnings  # the one good checkpoint of this run
+    assert len(warnings) == step - 2  # every newer file was reported and skipped
+    assert all("skipping unreadable checkpoint" in w for w in warnings)

@@ -125,3 +125,19 @@ def test_valid_random_configs_run_finite(scheme, disturbance, T, seed):
     run = legjax.run(scheme, disturbance=disturbance, T=T, seed=seed, **options)
     _check_run(run.trajectory, T)
     assert run.trajectory.theta.shape == (round(T / 1e-3) + 1, 2)
+
+
+DESTABILISING = {"mpc": {"k1": 1e8}, "smc": {"Delta": 1e5}, "ladrc": {"omega_c": 1e4}, "ladrc4": {"omega_c": 1e4}, "sp": {"omega_o": 1e4}}
+
+
+@pytest.mark.parametrize("scheme", legjax.SCHEMES)
+def test_destabilising_gains_finish_flagged_finite_and_the_metrics_say_so(scheme):
+    """T = 3 s with the scheme's defaults: the rollouts test_against_reference compiles."""
+    config, params = legjax.configure(scheme, T=3.0)
+    gains = params.gains._replace(**{k: jnp.asarray(v) for k, v in DESTABILISING[scheme].items()})
+    traj = legjax.rollout(config, params._replace(gains=gains), jax.random.PRNGKey(7))
+    assert bool(traj.diverged)
+    _check_run(traj, config.T)
+    metrics = legjax.metrics_to_json(legjax.compute_metrics(traj, config.dt))
+    assert metrics["diverged"] and 0.0 < metrics["t_diverged"] <= config.T
+    assert all(math.isfinite(v) for v in metrics.values() if isinstance(v, float))

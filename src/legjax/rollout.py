@@ -11,8 +11,9 @@ Per step k (time t_k = k·dt), in this order:
      sensors and the predictor's nominal leg by their own discrete updates.
 Sample k of the output therefore holds the state at t_k and the controls computed from it.
 
-If the state leaves the valid region (non-finite, |θ1| > 10 rad or |θ̇1| > 1e4 rad/s) the run is
-flagged as diverged at that time and every state is frozen from there on, so outputs stay finite.
+If the state leaves the valid region (non-finite, |θ1| > 10 rad or |θ̇1| > 1e4 rad/s) or the
+controls overflow (u, τ or f non-finite), the run is flagged as diverged at that time and every state
+is frozen from there on; outputs that would be non-finite from then on read 0, so all stay finite.
 """
 
 import functools
@@ -209,7 +210,8 @@ def _step(config: Config, params: Params, pre: _Precomputed, state: LoopState, i
     nxt["x"] = rk4_step(params.plant, x, loop.tau_applied + d, dt)
 
     candidate = state._replace(**nxt)
-    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in (candidate.x, candidate.z, candidate.model_x)]))
+    controls = jnp.stack([loop.f, *loop.tau_cmd, u])
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in (candidate.x, candidate.z, candidate.model_x, controls)]))
     bad = ~finite | (jnp.abs(candidate.x[0]) > THETA1_LIMIT) | (jnp.abs(candidate.x[1]) > DTHETA1_LIMIT)
     # Steps past the horizon only pad a checkpointed scan to whole segments: they change nothing.
     bad = bad & (k <= config.n_steps)
@@ -221,6 +223,9 @@ def _step(config: Config, params: Params, pre: _Precomputed, state: LoopState, i
     # One packed row per step, one write per step: every other output follows from k, x and the
     # inputs, and `_rollout` derives it after the loop (docs/performance.md).
     sample = jnp.stack([x[0], x[1], loop.f, *loop.tau_cmd, *loop.tau_applied, u, measurement])
+    # A diverging controller can overflow (u → ±inf, then f = NaN) while the state is still finite:
+    # from the diverging step on, non-finite outputs read 0, so every output stays finite.
+    sample = jnp.where(frozen & ~jnp.isfinite(sample), 0.0, sample)
     return new_state, sample
 
 

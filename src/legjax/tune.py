@@ -208,7 +208,13 @@ def main(argv: list[str] | None = None) -> int:
         tuner = Tuner(options)  # checks every option and the bounds before anything compiles
     except ValueError as err:
         return fail(PROG, str(err))
-    return _run(tuner, out, run_id, resume=args.resume is not None, force=args.force, quiet=args.quiet, argv=argv)
+    try:
+        return _run(tuner, out, run_id, resume=args.resume is not None, force=args.force, quiet=args.quiet, argv=argv)
+    except KeyboardInterrupt:  # outside the steps (set-up, the held-out evaluation): nothing to save
+        resumable = (out / "run.json").is_file()
+        hint = f"; continue with --resume {out}" if resumable else ""
+        print(f"{PROG}: interrupted before the run finished{hint}", file=sys.stderr)
+        return 130
 
 
 def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, quiet: bool, argv: list[str]) -> int:
@@ -217,6 +223,12 @@ def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, quiet: boo
 
     options = tuner.options
     if resume:
+        # A process killed while writing (SIGKILL, power loss) leaves its temporary file beside the
+        # output it never replaced; the outputs themselves are whole (atomic renames).
+        for stale in sorted(out.glob(".*")):
+            if stale.is_file() and stale.suffix in (".json", ".csv", ".png"):
+                stale.unlink()
+                _say(f"legjax.tune: removed {stale.name}, left by an interrupted write", quiet)
         state_json, opt_state, warnings = checkpoint.load_latest(out, run_id, tuner.opt_template)
         for w in warnings:
             _say(f"legjax.tune: {w}")

@@ -61,11 +61,13 @@ def load_latest(directory: Path, run_id: str, opt_template: Callable[[int], obje
     for path in reversed(checkpoints(directory)):
         try:
             data = json.loads(path.read_text())
+            if not isinstance(data, dict):
+                raise ValueError(f"it holds a JSON {type(data).__name__}, not an object")
             if data.get("format") != FORMAT or data.get("run_id") != run_id:
                 raise ValueError("it belongs to another run or format")
             # The saved state belongs to the stage of the last step run (step − 1).
             opt_state = _leaves_from_json(opt_template(max(int(data["step"]) - 1, 0)), data.pop("opt_state"))
             return data, opt_state, warnings
-        except (OSError, ValueError, KeyError, TypeError, json.JSONDecodeError) as err:
+        except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, IndexError, json.JSONDecodeError) as err:
             warnings.append(f"skipping unreadable checkpoint {path.name}: {err}")
     return None, None, warnings
