@@ -1,5 +1,6 @@
 """A real tuning process killed with SIGINT and with SIGKILL at a random point, then resumed, ends
-with the same gains as an uninterrupted run, and never leaves a half-written file behind.
+with the same gains.json as an uninterrupted run (but for its timestamp, run time and command
+line), and never leaves a half-written file behind.
 
 The processes share one JAX persistent compilation cache, so only the first of them compiles.
 """
@@ -48,7 +49,16 @@ def reference(tmp_path_factory, env):
     proc = _tune([*ARGS, "--out", str(out)], env)
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
-    return json.loads((out / "gains.json").read_text())["gains"]
+    return _gains_file(out)
+
+
+# What gains.json may differ in between two runs of the same command: when, how long, and where.
+VOLATILE = ("created", "elapsed_s", "command")
+
+
+def _gains_file(out):
+    data = json.loads((out / "gains.json").read_text())
+    return {k: v for k, v in data.items() if k not in VOLATILE}
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["SIGINT", "SIGKILL"])
@@ -73,4 +83,4 @@ def test_killed_and_resumed_gives_the_uninterrupted_gains(tmp_path, env, referen
     _, err = resumed.communicate(timeout=300)
     assert resumed.returncode == 0, err
     _complete(out)
-    assert json.loads((out / "gains.json").read_text())["gains"] == reference
+    assert _gains_file(out) == reference  # gains, losses, seeds, history length: bit for bit
