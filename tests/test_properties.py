@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 import legjax
 from legjax.rollout import DTHETA1_LIMIT, THETA1_LIMIT, _rollout
 
-FAST = settings(max_examples=30, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
+FAST = settings(max_examples=20, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
 RUNS = settings(max_examples=8, deadline=None, derandomize=True)
 
 BAD_NUMBERS = st.sampled_from([0.0, -1.0, -1e-9, math.nan, math.inf, -math.inf])

@@ -31,7 +31,7 @@ def table(f: dict, setup: Setup) -> tuple[list[dict], list[dict]]:
             if f"grad_{mode}_T{T_grad:g}_s" not in f:
                 continue
             s = f[f"grad_{mode}_T{T_grad:g}_s"]
-            rows.append(_row(f"sp loss gradient, {mode} mode, T = {T_grad:g} s", "s", s, note=f"{s / loss:.2f}× the loss ({loss:.2f} s); {f[f'grad_{mode}_T{T_grad:g}_temp_mb']:.0f} MB XLA temp"))
+            rows.append(_row(f"{f['grad_scheme']} loss gradient, {mode} mode, T = {T_grad:g} s", "s", s, note=f"{s / loss:.2f}× the loss ({loss:.2f} s); {f[f'grad_{mode}_T{T_grad:g}_temp_mb']:.0f} MB XLA temp"))
     schemes = {k.removeprefix("compile_").removesuffix("_s"): v for k, v in f.items() if k.startswith("compile_")}
     slowest = max(schemes, key=schemes.get)
     rows.append(_row("compile one rollout, slowest scheme", "s", schemes[slowest], numba=f.get("numba_compile_s", NA) if has_numba else NA,
@@ -47,7 +47,7 @@ def table(f: dict, setup: Setup) -> tuple[list[dict], list[dict]]:
         {"target": "one smc rollout ≤ 1.5× the Numba loop's time", "value": f["smc_rollout_s"] / f["numba_rollout_s"] if has_numba else None, "limit": 1.5, "better": "lower"},
         {"target": f"{f['smc_batch']}-rollout smc batch ≥ 2× the Numba prange batch's steps/s", "value": f["smc_batch_steps_per_s"] / f["numba_batch_steps_per_s"] if has_numba else None, "limit": 2.0, "better": "higher"},
         {"target": "one sp rollout ≤ 3× one smc rollout", "value": f["sp_rollout_s"] / f["smc_rollout_s"], "limit": 3.0, "better": "lower"},
-        {"target": f"sp loss gradient (reverse, the tuner's default) ≤ 5× the loss, T = {T_hi:g} s", "value": f[f"grad_reverse_T{T_hi:g}_s"] / f[f"grad_loss_T{T_hi:g}_s"], "limit": 5.0, "better": "lower"},
+        {"target": f"{f['grad_scheme']} loss gradient (reverse, the tuner's default) ≤ 5× the loss, T = {T_hi:g} s", "value": f[f"grad_reverse_T{T_hi:g}_s"] / f[f"grad_loss_T{T_hi:g}_s"], "limit": 5.0, "better": "lower"},
         {"target": f"reverse-mode memory grows less than the horizon (T {T_lo:g} → {T_hi:g} s: ×{T_hi / T_lo:g})", "value": mem_hi / mem_lo, "limit": T_hi / T_lo, "better": "lower"},
         {"target": "compile time of any scheme's rollout < 10 s", "value": schemes[slowest], "limit": 10.0, "better": "lower"},
     ]  # fmt: skip

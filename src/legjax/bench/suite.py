@@ -29,13 +29,15 @@ class Setup(NamedTuple):
     peer_T: float  # horizon of the slow peers (NumPy loop, solve_ivp); their times are scaled to T
     grad_batch: int  # seeds in the tuning loss
     grad_T: tuple[float, ...]  # horizons of the gradient memory figures
+    grad_scheme: str = "sp"  # whose tuning loss is differentiated
 
 
 FULL = Setup(T=30.0, batch=1024, repeats=5, peer_T=30.0, grad_batch=4, grad_T=(10.0, 30.0))
 # Rollouts per compiled batch call, as `python -m legjax.mc` runs them: the trajectories of a call
 # are held in memory (2 MB per 30 s rollout), so a whole 1024-batch would stream 2 GB per step block.
 CHUNK = 256
-QUICK = Setup(T=3.0, batch=8, repeats=2, peer_T=0.2, grad_batch=1, grad_T=(3.0, 6.0))
+# --quick checks that every figure is produced: smc's loss gradient compiles in a fraction of sp's.
+QUICK = Setup(T=3.0, batch=8, repeats=2, peer_T=0.2, grad_batch=1, grad_T=(3.0, 6.0), grad_scheme="smc")
 
 
 def median_time(fn: Callable[[], object], repeats: int) -> float:
@@ -196,14 +198,14 @@ def peer_figures(setup: Setup, log) -> dict:
 
 
 def gradient_figures(setup: Setup, log) -> dict:
-    """One gradient of the sp tuning loss: forward pass, reverse (checkpointed) and forward mode."""
+    """One gradient of the tuning loss (sp; smc with --quick): forward pass, reverse (checkpointed) and forward mode."""
     from legjax.tuning import TuneOptions, Weights, make_objective
     from legjax.tuning.objective import batch_metrics, loss_from_metrics, normalisers
     from legjax.tuning.optimize import keys_of
 
     out = {}
     for T in setup.grad_T:
-        options = TuneOptions("sp", T=T, short_T=T, batch=setup.grad_batch)
+        options = TuneOptions(setup.grad_scheme, T=T, short_T=T, batch=setup.grad_batch)
         config, params = options.setup(T)
         space = options.space()
         keys = keys_of(options.train_seeds)
@@ -226,8 +228,9 @@ def gradient_figures(setup: Setup, log) -> dict:
             out[f"{tag}_compile_s"] = c
             out[f"{tag}_temp_mb"] = temp_memory_mb(compiled)
             out[f"{tag}_s"] = median_time(lambda compiled=compiled: compiled(phi), max(1, min(3, setup.repeats)))
-            log(f"sp tuning loss, T = {T:g} s, {setup.grad_batch} seeds: {name} {out[f'{tag}_s']:.2f} s, {out[f'{tag}_temp_mb']:.0f} MB temp (compile {c:.1f} s)")
+            log(f"{setup.grad_scheme} tuning loss, T = {T:g} s, {setup.grad_batch} seeds: {name} {out[f'{tag}_s']:.2f} s, {out[f'{tag}_temp_mb']:.0f} MB temp (compile {c:.1f} s)")
     out["grad_T"] = list(setup.grad_T)
     out["grad_batch"] = setup.grad_batch
+    out["grad_scheme"] = setup.grad_scheme
     out["grad_params"] = int(phi.shape[0])
     return out
