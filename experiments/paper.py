@@ -100,6 +100,12 @@ class Study(NamedTuple):
 
 
 # Sensor delays (s): fine below 0.25 s, where the LADRC-SMC without a predictor loses stability.
+MARGIN_LABELS = {
+    "margin_ladrc": "LADRC-SMC (N = 2, θ1 measured directly)",
+    "margin_ladrc4": "LADRC-SMC (N = 4, sensor S(s)), no SP",
+    "margin_sp_oracle": "LADRC-SMC-SP, oracle",
+    "margin_sp_model_mismatch": "LADRC-SMC-SP, model predictor, ±20 % mismatch",
+}
 DELAY_GRID = (0.0, 0.025, 0.05, 0.1, 0.15, 0.2) + tuple(0.25 * i for i in range(1, 13))
 TUNED = {scheme: f"experiments/tuning/{scheme}/gains.json" for scheme in ("smc", "ladrc", "sp")}
 

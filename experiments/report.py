@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.paper import CLAIMS, DELAY_GRID, PAPER_NUMBERS, T_SETTLE, TUNED
+from experiments.paper import CLAIMS, DELAY_GRID, MARGIN_LABELS, PAPER_NUMBERS, T_SETTLE, TUNED
 from legjax.io import atomic_path
 
 HOLDS, PART, NOT = "holds", "holds only in part", "does not hold"
@@ -252,17 +252,11 @@ def _predictor_section(mc: dict) -> list[str]:
 
 
 def _margin_section(mc: dict) -> list[str]:
-    labels = {
-        "margin_ladrc": "LADRC-SMC (N = 2, θ1 measured directly)",
-        "margin_ladrc4": "LADRC-SMC (N = 4, sensor S(s)), no SP",
-        "margin_sp_oracle": "LADRC-SMC-SP, oracle",
-        "margin_sp_model_mismatch": "LADRC-SMC-SP, model predictor, ±20 % mismatch",
-    }
     out = [
         "| scheme | largest delay with no divergence (s) | first delay with ≥ 50 % diverged (s) | median ISE θ1 at 0 s | at 2 s |",
         "|---|---|---|---|---|",
     ]
-    for name, label in labels.items():
+    for name, label in MARGIN_LABELS.items():
         m = mc[name]
         delays = np.unique(m["delay"])
         rate = np.array([np.mean(m["diverged"][m["delay"] == d]) for d in delays])

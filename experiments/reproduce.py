@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from experiments.paper import STUDIES, TUNED
+from experiments.paper import MARGIN_LABELS, STUDIES, TUNED
 from legjax._cli import ArgumentParser, UsageError, enable_float64, fail
 
 PROG = "python -m experiments.reproduce"
@@ -176,13 +176,7 @@ def _load_studies(out: Path) -> dict:
 def _study_figures(studies: dict, out: Path) -> None:
     from legjax.studies import plots
 
-    labels = {
-        "margin_ladrc": "LADRC-SMC (N = 2, no sensor)",
-        "margin_ladrc4": "LADRC-SMC (N = 4), no SP",
-        "margin_sp_oracle": "LADRC-SMC-SP, oracle predictor",
-        "margin_sp_model_mismatch": "LADRC-SMC-SP, model predictor, ±20 % plant mismatch",
-    }
-    curves = {labels[name]: plots.margin_curve(studies[name]) for name in STUDIES if STUDIES[name].margin}
+    curves = {label: plots.margin_curve(studies[name]) for name, label in MARGIN_LABELS.items()}
     n = studies["margin_ladrc"]["index"].max() + 1
     plots.plot_delay_margin(out / "montecarlo" / "delay_margin.png", curves, f"Delay margin, Table 2 gains, uniform disturbance ({n} seeds per delay)")
 

@@ -13,7 +13,6 @@ import statistics
 import time
 
 import jax
-import jax.numpy as jnp
 
 
 def main():
@@ -24,30 +23,18 @@ def main():
     args = p.parse_args()
     jax.config.update("jax_enable_x64", True)
     from legjax.rollout import default_checkpoint
-    from legjax.tuning import TuneOptions, Weights, make_objective
-    from legjax.tuning.objective import batch_metrics, loss_from_metrics, normalisers
-    from legjax.tuning.optimize import keys_of
+    from legjax.tuning.optimize import gradient_problem
 
     print(f"scheme {args.scheme}, batch {args.batch}, devices {jax.devices()}")
     print("| T (s) | what | compile (s) | median (s) | ratio to loss | XLA temp memory (MB) |")
     print("|---|---|---|---|---|---|")
     for T in (10.0, 20.0, 30.0):
-        options = TuneOptions(args.scheme, T=T, short_T=T, batch=args.batch)
-        config, params = options.setup(T)
-        space = options.space()
-        keys = keys_of(options.train_seeds)
-        norm = normalisers(config, params, keys)
-        phi = space.encode(params.gains)
-
-        def loss(phi, checkpoint=None):
-            m = batch_metrics(config, params._replace(gains=space.decode(phi, params.gains)), keys, checkpoint)
-            return jnp.mean(loss_from_metrics(m, Weights(), norm))
-
+        phi, loss, objective = gradient_problem(args.scheme, T, args.batch)
         candidates = {
             "loss (forward pass)": jax.jit(loss),
-            "reverse, checkpointed (default)": make_objective(config, params, space, keys, Weights(), norm, "reverse"),
+            "reverse, checkpointed (default)": objective("reverse"),
             "reverse, no checkpoint": jax.jit(jax.grad(loss)),
-            "forward mode (jacfwd)": make_objective(config, params, space, keys, Weights(), norm, "forward"),
+            "forward mode (jacfwd)": objective("forward"),
         }
         base = None
         for name, fn in candidates.items():
@@ -64,7 +51,9 @@ def main():
             median = statistics.median(times)
             base = base or median
             print(f"| {T:g} | {name} | {compile_s:.1f} | {median:.2f} | {median / base:.2f} | {temp:.1f} |", flush=True)
-    print(f"checkpoint segment at T = 30 s: {default_checkpoint(config)} steps")
+    from legjax.config import Config
+
+    print(f"checkpoint segment at T = 30 s: {default_checkpoint(Config(args.scheme, T=30.0))} steps")
 
 
 if __name__ == "__main__":

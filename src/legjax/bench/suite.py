@@ -199,29 +199,14 @@ def peer_figures(setup: Setup, log) -> dict:
 
 def gradient_figures(setup: Setup, log) -> dict:
     """One gradient of the tuning loss (sp; smc with --quick): forward pass, reverse (checkpointed) and forward mode."""
-    from legjax.tuning import TuneOptions, Weights, make_objective
-    from legjax.tuning.objective import batch_metrics, loss_from_metrics, normalisers
-    from legjax.tuning.optimize import keys_of
+    from legjax.tuning.optimize import gradient_problem
 
     out = {}
     for T in setup.grad_T:
-        options = TuneOptions(setup.grad_scheme, T=T, short_T=T, batch=setup.grad_batch)
-        config, params = options.setup(T)
-        space = options.space()
-        keys = keys_of(options.train_seeds)
-        norm = normalisers(config, params, keys)
-        phi = space.encode(params.gains)
-
-        def loss(phi):
-            m = batch_metrics(config, params._replace(gains=space.decode(phi, params.gains)), keys, None)
-            return jnp.mean(loss_from_metrics(m, Weights(), norm))
-
-        fns = {
-            "loss": jax.jit(loss),
-            "reverse": make_objective(config, params, space, keys, Weights(), norm, "reverse"),
-        }
-        if T == setup.grad_T[-1]:  # forward mode stores no residuals: one horizon says what it costs
-            fns["forward"] = make_objective(config, params, space, keys, Weights(), norm, "forward")
+        phi, loss, objective = gradient_problem(setup.grad_scheme, T, setup.grad_batch)
+        fns = {"loss": jax.jit(loss), "reverse": objective("reverse")}
+        if T == setup.grad_T[-1]:  # forward mode's cost at one horizon; its memory is in the table too
+            fns["forward"] = objective("forward")
         for name, fn in fns.items():
             compiled, c = compile_time(fn, phi)
             tag = f"grad_{name}_T{T:g}"

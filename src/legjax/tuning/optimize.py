@@ -255,3 +255,25 @@ class Tuner:
         row["seconds"] = time.perf_counter() - t0
         state.history.append(row)
         return state, opt_state, row
+
+
+def gradient_problem(scheme: str, T: float, batch: int) -> tuple[jax.Array, Callable, Callable]:
+    """The tuning loss of `scheme` as `legjax.tune` sets it up (Table 2 start, one stage of horizon
+    T, `batch` training seeds), for measuring its cost: (φ, loss(φ, checkpoint=None), objective(mode)),
+    objective(mode) being the tuner's jitted gradient of `make_objective`."""
+    from legjax.tuning.objective import normalisers
+
+    options = TuneOptions(scheme, T=T, short_T=T, batch=batch)
+    config, params = options.setup(T)
+    space = options.space()
+    keys = keys_of(options.train_seeds)
+    norm = normalisers(config, params, keys)
+
+    def loss(phi, checkpoint=None):
+        m = batch_metrics(config, params._replace(gains=space.decode(phi, params.gains)), keys, checkpoint)
+        return jnp.mean(loss_from_metrics(m, Weights(), norm))
+
+    def objective(mode: str):
+        return make_objective(config, params, space, keys, Weights(), norm, mode)
+
+    return space.encode(params.gains), loss, objective
