@@ -45,8 +45,3 @@ def delay_write(buffer: jax.Array, k: jax.Array, value: jax.Array) -> jax.Array:
     """Store the sample of step k."""
     return buffer.at[k % buffer.shape[0]].set(value)
 
-
-def delay_step(buffer: jax.Array, k: jax.Array, value: jax.Array, delay: jax.Array, dt: float) -> tuple[jax.Array, jax.Array]:
-    """Write the sample at step k and read the signal delay seconds ago: (buffer, value(t_k − delay))."""
-    delayed, _ = delay_read(buffer, k, value, delay, dt)
-    return delay_write(buffer, k, value), delayed
