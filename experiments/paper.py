@@ -107,7 +107,7 @@ MARGIN_LABELS = {
     "margin_sp_model_mismatch": "LADRC-SMC-SP, model predictor, ±20 % mismatch",
 }
 DELAY_GRID = (0.0, 0.025, 0.05, 0.1, 0.15, 0.2) + tuple(0.25 * i for i in range(1, 13))
-TUNED = {scheme: f"experiments/tuning/{scheme}/gains.json" for scheme in ("smc", "ladrc", "sp")}
+TUNED = {scheme: f"experiments/tuning/{scheme}/gains.json" for scheme in ("smc", "ladrc", "ladrc4", "sp")}
 
 STUDIES = {
     # The claims: Table 2 gains, the uniform disturbance (the step disturbance is deterministic, so

@@ -186,7 +186,10 @@ def claim_c5(s: dict, mc: dict) -> dict:
         f"(within ±200 N·m in {pct(within)} of seeds); the saturation clips it for {100 * one['saturated_fraction']:.2f} % of the run. "
         f"Stable is not the same as tracking: θ1 follows the sinusoid late and small (best-fit lag {g(one['lag_theta1'])} s, "
         f"ISE θ1 after {T_SETTLE:g} s {g(one['ise_theta1_settled'])} rad²·s against {g(ladrc_settled)} for the undelayed LADRC-SMC); "
-        f"docs/tuning.md shows that ẑ(0) and the inner loop's set-point reference cause most of it."
+        f"Most of the lag is structural (docs/model.md, docs/tuning.md): Eq. (30)'s predictor feeds the LESO the sensed angle S'(θ̂1), "
+        f"so the loop tracks θ1d with the sensor's output and θ1 runs 37° ahead of it at 1 rad/s; ẑ(0) and the inner loop's "
+        f"set-point reference add to it. Tuned with the predictor's output weight k_pv (the process variable θ̂1 to the LESO) "
+        f"and N = 2, the same scheme tracks (the tuned rows below)."
     )
     return {
         "seed": f"not diverged; peak commanded |τ| {g(max(one['peak_tau1'], one['peak_tau2']))} N·m ({g(one['peak_tau_settled'])} after {T_SETTLE:g} s); ISE θ1 {g(one['ise_theta1'])}",
@@ -281,7 +284,7 @@ def _margin_section(mc: dict) -> list[str]:
 
 
 def _tuned_section(mc: dict) -> list[str]:
-    names = {"smc": "smc_uniform", "ladrc": "ladrc_uniform", "sp": "sp_uniform"}
+    names = {"smc": "smc_uniform", "ladrc": "ladrc_uniform", "ladrc4": "ladrc4_uniform", "sp": "sp_uniform"}
     out = [
         "| scheme | gains | diverged | ISE θ1 (rad²·s) | ISE θ1, t ≥ 10 s | ISE f (N²·s) | peak e_f (N) | tuned better on ISE θ1 |",
         "|---|---|---|---|---|---|---|---|",
@@ -291,7 +294,7 @@ def _tuned_section(mc: dict) -> list[str]:
         better = pct(np.mean(tuned["ise_theta1"] < base["ise_theta1"]))
         for label, m, b in (("Table 2", base, ""), ("tuned", tuned, better)):
             out.append(f"| {scheme} | {label} | {pct(np.mean(m['diverged']))} | {dist(m['ise_theta1'])} | {dist(m['ise_theta1_settled'])} | {dist(m['ise_f'])} | {dist(m['peak_ef'])} | {b} |")
-    out += ["", "Tuned gains: " + ", ".join(f"[{s}]({'../' + p})" for s, p in TUNED.items()) + " (made by `bash tuning/run_experiments.sh`, docs/tuning.md); the tuning trained on seeds 0-3 of its own key stream, not on these."]
+    out += ["", "Tuned gains: " + ", ".join(f"[{s}]({'../' + p})" for s, p in TUNED.items()) + " (made by `bash tuning/run_experiments.sh`, docs/tuning.md); the tuning trained on seeds 0-3 (0-7 for sp) of its own key stream, not on these."]
     return out
 
 

@@ -37,7 +37,7 @@ COMMANDS = {
     "simulate": ["legjax.simulate", "--scheme", "smc", "--T", "0.05"],
     "mc": ["legjax.mc", "--scheme", "smc", "--n", "2", "--T", "0.05", "--quiet"],
     "tune": ["legjax.tune", "--scheme", "smc", "--T", "0.05", "--short-T", "0.05", "--short-steps", "0", "--steps", "1",
-             "--batch", "1", "--test", "1", "--quiet"],
+             "--batch", "1", "--test", "1", "--starts", "1", "--no-conditions", "--quiet"],
 }  # fmt: skip
 
 

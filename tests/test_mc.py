@@ -14,7 +14,7 @@ import legjax
 from legjax.disturbance import draw
 from legjax.mc import main
 from legjax.studies import Study, parse_grid, run_study, summarise
-from legjax.studies.montecarlo import sample_inputs
+from legjax.studies.montecarlo import mismatch_limit, perturbed_plants, sample_inputs
 
 
 def test_parse_grid():
@@ -45,6 +45,23 @@ def test_disturbance_and_plant_mismatch_draw_from_independent_streams():
         assert table.shape == (config.n_draws, 2) and config.n_draws == 301
         # No table entry equals any of the factor draws (to far more than round-off).
         assert np.min(np.abs(table.reshape(-1, 1) - u.reshape(1, -1))) > 1e-9
+
+
+def test_mismatch_limit_keeps_every_perturbed_leg_valid():
+    """Below mismatch_limit every draw keeps p1 + p2 > 2·p3 (M_L > 0 for all θ); at the worst corner
+    of a larger m it fails, and Study refuses such an m by name."""
+    p0 = np.asarray(legjax.default_params(legjax.Config("smc")).plant.p)
+    limit = mismatch_limit(p0)
+    assert limit == pytest.approx((3.25 - 2.0) / (3.25 + 2.0), rel=1e-15)
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(11), i))(jnp.arange(20000))
+    p = np.asarray(perturbed_plants(keys, jnp.asarray(p0), 0.999 * limit))
+    margin = p[:, 0] + p[:, 1] - 2.0 * p[:, 2]
+    assert np.all(margin > 0.0) and margin.min() < 0.1  # valid, and the draws come near the edge (nominal 1.25)
+    m = 1.01 * limit  # the worst corner: p1, p2 low, p3 high
+    assert p0[0] * (1 - m) + p0[1] * (1 - m) - 2.0 * p0[2] * (1 + m) < 0.0
+    config, params = legjax.configure("smc")
+    with pytest.raises(ValueError, match=r"mismatch=0.25 must be in \[0, 0.2381\).*M_L vanishes"):
+        Study(config, params, n=4, mismatch=0.25)
 
 
 def test_study_samples_are_the_rollouts_they_name():
@@ -105,7 +122,8 @@ def test_sharded_over_two_host_devices_gives_the_one_device_result(tmp_path):
 
 BAD = [
     (["--scheme", "sp", "--n", "0"], "n=0 must be a positive integer"),
-    (["--scheme", "sp", "--mismatch", "1.0"], "mismatch=1.0 must be in [0, 1)"),
+    (["--scheme", "sp", "--mismatch", "1.0"], "mismatch=1.0 must be in [0, 0.2381)"),
+    (["--scheme", "sp", "--mismatch", "0.24"], "M_L vanishes"),
     (["--scheme", "sp", "--mismatch", "-0.1"], "mismatch=-0.1"),
     (["--scheme", "sp", "--delay", "3:0:0.25"], "reversed"),
     (["--scheme", "sp", "--delay", ","], "is empty"),
@@ -138,3 +156,19 @@ def test_refuses_to_overwrite(tmp_path, capsys):
     assert main(["--scheme", "smc", "--n", "2", "--T", "1", "--out", str(out)]) == 2
     assert "is not empty; pass --force" in capsys.readouterr().err
     assert [p.name for p in out.iterdir()] == ["mine.txt"]
+
+
+def test_bands_with_a_sample_off_the_regular_set_for_every_run_warn_nothing(tmp_path):
+    """e_f is NaN off the regular set; where every run is off it at once the band has a gap, and the
+    command (which prints one summary line, or none with --quiet) must not print NumPy's warning."""
+    import warnings
+
+    from legjax.studies.plots import plot_bands
+
+    e_f = np.ones((3, 5))
+    e_f[:, 2] = np.nan
+    samples = {"delay": np.zeros(3), "diverged": np.zeros(3, bool), "band_e_theta1": np.zeros((3, 5)), "band_e_f": e_f}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        plot_bands(tmp_path / "bands.png", samples, 1e-3, "test")
+    assert (tmp_path / "bands.png").stat().st_size > 0

@@ -131,6 +131,9 @@ def test_gradients_are_finite_across_the_singularity(scheme):
     for name, leaf in gains.items():
         if name == "k3" or name == "z0":
             continue
+        if name == "k_pv" and scheme != "sp":  # the Smith predictor's output weight: no predictor, no influence
+            assert float(leaf) == 0.0
+            continue
         assert np.any(np.asarray(leaf) != 0.0), name
 
 

@@ -19,13 +19,14 @@ def test_space_round_trip_and_subsets():
     gains = legjax.table2_gains("sp")
     space = make_space("sp")
     z0 = [f"z0_{i}" for i in range(1, 6)]
-    assert space.labels == ["omega_o", "omega_c", "b0", "Kp1", "Kp2", "Kf", "Delta", "k_ff", *z0] == available("sp")
+    assert space.labels == ["omega_o", "omega_c", "b0", "Kp1", "Kp2", "Kf", "Delta", "k_ff", *z0, "k_pv"] == available("sp")
+    assert make_space("sp", order=2).labels[-4:] == ["z0_1", "z0_2", "z0_3", "k_pv"] == available("sp", 2)[-4:]
     back = space.decode(space.encode(gains), gains)
     for a, b in zip(gains, back):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-15)
     # ẑ(0) and k_ff move in linear space (ẑ(0) has either sign, k_ff starts at 0), the rest in log space.
     phi = space.encode(gains)
-    np.testing.assert_array_equal(np.asarray(phi[7:]), [0.0, 0.0, 0.0, 1.0, 1.0, 1.0])
+    np.testing.assert_array_equal(np.asarray(phi[7:]), [0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0])
     assert float(phi[0]) == pytest.approx(np.log(5.0))
     lin = make_space("sp", ["z0", "k_ff"])
     moved = lin.decode(jnp.asarray([0.25, 1.5, -2.0, 0.0, 3.0, -1.0]), gains)
@@ -116,7 +117,8 @@ def test_tuning_lowers_the_loss_and_is_deterministic():
 def _tune(tmp_path, name, *extra):
     out = tmp_path / name
     argv = ["--scheme", "smc", "--T", "2", "--short-T", "1", "--steps", "5", "--short-steps", "2", "--batch", "2",
-            "--test", "2", "--checkpoint-every", "1", "--quiet", "--out", str(out), *extra]  # fmt: skip
+            "--test", "2", "--checkpoint-every", "1", "--starts", "3", "--keep", "2", "--population-steps", "2",
+            "--quiet", "--out", str(out), *extra]  # fmt: skip
     return main(argv), out
 
 
@@ -125,8 +127,9 @@ def test_cli_outputs_interrupt_and_resume(tmp_path, capsys, monkeypatch):
     assert rc == 0
     table = capsys.readouterr().out
     assert "held-out evaluation over 2 seeds" in table and "ise_theta1" in table
-    for name in ("run.json", "gains.json", "history.csv", "heldout.csv", "before_after.png", "loss.png"):
+    for name in ("run.json", "gains.json", "history.csv", "heldout.csv", "heldout_conditions.csv", "before_after.png", "loss.png"):
         assert (full / name).is_file(), name
+    assert "held-out conditions" in table and "±20% mismatch" in table and "lowpass force sensor" in table
     gains = json.loads((full / "gains.json").read_text())
     assert gains["scheme"] == "smc" and set(gains["gains"]) == {"Kp", "Kf", "Delta"}
     assert gains["train_seeds"] == [0, 1] and gains["test_seeds"] == [500, 501]
@@ -147,7 +150,7 @@ def test_cli_outputs_interrupt_and_resume(tmp_path, capsys, monkeypatch):
         return original(self, state, opt_state)
 
     monkeypatch.setattr(Tuner, "step", interrupting)
-    rc, part = _tune(tmp_path, "part")
+    rc, part = _tune(tmp_path, "part", "--no-conditions")
     assert rc == 130
     assert "continue with --resume" in capsys.readouterr().err
     assert not (part / "gains.json").exists()
@@ -164,8 +167,9 @@ def test_cli_outputs_interrupt_and_resume(tmp_path, capsys, monkeypatch):
 
 
 def test_tuned_gains_replay_in_simulate(tmp_path, capsys):
-    rc, out = _tune(tmp_path, "run")
+    rc, out = _tune(tmp_path, "run", "--no-conditions")
     assert rc == 0
+    assert not (out / "heldout_conditions.csv").exists() and json.loads((out / "gains.json").read_text())["heldout_conditions"] is None
     capsys.readouterr()
     from legjax.simulate import main as simulate
 
@@ -187,6 +191,14 @@ BAD = [
     (["--scheme", "smc", "--mode", "sideways"], "invalid choice: 'sideways'"),
     (["--resume", "nowhere"], "is not a directory"),
     (["--tune", "Kf"], "required: --scheme"),
+    (["--scheme", "smc", "--starts", "1", "--keep", "2"], "--keep shape the population search, which --starts 1 turns off"),
+    (["--scheme", "smc", "--aggregate", "cvar:2"], "aggregate 'cvar:2' must be 'mean' or 'cvar:α'"),
+    (["--scheme", "smc", "--force-bandwidth", "100"], "force_bandwidth=100.0 applies only to force_sensor='lowpass'"),
+    (["--scheme", "sp", "--mismatch", "0.3"], "mismatch=0.3 must be in [0, 0.2381)"),
+    (["--scheme", "smc", "--order", "3"], "order=3 applies only to the LADRC schemes"),
+    (["--scheme", "smc", "--delay-mismatch", "0.1"], "only ladrc, ladrc4 and sp have a sensor delay"),
+    (["--scheme", "smc", "--force-sensor", "delay", "--bound", "Kf=0.01:200", "--starts", "1", "--T", "0.5", "--short-T", "0.5",
+      "--short-steps", "0", "--batch", "2"], "diverge on every one of the 2 training rollouts"),
 ]
 
 
@@ -222,9 +234,10 @@ def _stub_tuner(script):
     calls = iter(script)
 
     def objective(phi):
-        g, loss, diverged = next(calls)
+        g, loss, diverged = next(calls)  # diverged: a count (the first rollouts) or a mask over the batch of 4
+        mask = np.arange(4) < diverged if isinstance(diverged, int) else np.asarray(diverged, dtype=bool)
         aux = {"loss": jnp.asarray(loss), "ise_theta1": jnp.asarray(loss), "ise_f": jnp.asarray(0.0),
-               "torque_penalty": jnp.asarray(0.0), "diverged": jnp.asarray(diverged)}  # fmt: skip
+               "torque_penalty": jnp.asarray(0.0), "diverged": jnp.asarray(int(mask.sum())), "diverged_mask": jnp.asarray(mask)}  # fmt: skip
         return jnp.full(phi.shape, g), aux
 
     tuner._objectives = {0: objective, 1: objective}
@@ -248,6 +261,28 @@ def test_a_step_into_divergence_is_rejected_and_later_steps_halved():
     # Adam's step for a constant gradient is the learning rate: here the scheduled rate times 0.5.
     np.testing.assert_allclose(step, row["lr"], rtol=1e-6)
     np.testing.assert_allclose(row["lr"], 0.5 * 0.1 * (0.1 + 0.9 * 0.5 * (1 + np.cos(np.pi / 3))), rtol=1e-12)
+
+
+def test_a_step_that_swaps_which_rollout_diverges_is_rejected():
+    """Diverged rollouts are out of the loss, so the count alone would let a step trade one diverged
+    rollout for another at no cost; the mask is compared instead."""
+    first, second = (True, False, False, False), (False, True, False, False)
+    tuner = _stub_tuner([(1.0, 2.0, first), (1.0, 1.5, second), (1.0, 1.4, first)])
+    state, opt = tuner.initial()
+    state, opt, row = tuner.step(state, opt)
+    assert row["status"] == "ok"
+    state, opt, row = tuner.step(state, opt)
+    assert row["status"] == "rejected" and row["diverged"] == 1
+    state, opt, row = tuner.step(state, opt)
+    assert row["status"] == "ok"
+
+
+def test_the_best_point_has_the_fewest_diverged_rollouts_then_the_lowest_loss():
+    tuner = _stub_tuner([(1.0, 1.0, 1), (1.0, 1.2, 0), (1.0, 1.1, 0)])
+    state, opt = tuner.initial()
+    for _ in range(3):
+        state, opt, _ = tuner.step(state, opt)
+    assert state.best_step == 2 and state.best_loss == 1.1 and state.best_diverged == 0
 
 
 def test_a_non_finite_gradient_changes_nothing():
@@ -285,5 +320,5 @@ def test_training_under_plant_mismatch_draws_each_rollouts_plant_as_a_study_does
     got = float(mismatched.baseline_metrics[1]["ise_theta1"][0])
     assert got == pytest.approx(float(expected), rel=1e-12)
     assert got != pytest.approx(float(nominal.baseline_metrics[1]["ise_theta1"][0]), rel=1e-6)
-    with pytest.raises(ValueError, match=r"mismatch=0.3 must be in \[0, 0.2\]"):
+    with pytest.raises(ValueError, match=r"mismatch=0.3 must be in \[0, 0.2381\)"):
         TuneOptions("smc", mismatch=0.3).check()

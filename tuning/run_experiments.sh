@@ -1,19 +1,29 @@
 #!/usr/bin/env bash
-# Tune smc, ladrc and sp with the defaults; the results under experiments/tuning/ are what this writes.
+# The committed tuning results under experiments/tuning/: what this writes (docs/tuning.md, Results).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 mkdir -p experiments/tuning
-for scheme in smc ladrc sp; do
-  out=experiments/tuning/$scheme
-  python -m legjax.tune --scheme "$scheme" --out "$out" --force | tee "$out.table.txt"
+
+tune() {  # tune OUT ARGS...: one run, its printed tables kept as OUT/heldout.txt, checkpoints dropped
+  local out=experiments/tuning/$1
+  shift
+  python -m legjax.tune "$@" --out "$out" --force | tee "$out.table.txt"
   mv "$out.table.txt" "$out/heldout.txt"
   rm -f "$out"/checkpoint-*.json
+}
+
+# Each scheme with the command line's defaults (docs/tuning.md, Defaults); sp is the main job.
+for scheme in smc ladrc sp; do
+  tune "$scheme" --scheme "$scheme"
 done
-# The nominally tuned sp under ±20 % plant mismatch with the model predictor, 64 draws.
-python -m legjax.mc --scheme sp --gains experiments/tuning/sp/gains.json --predictor model --mismatch 0.2 --n 64 --out experiments/tuning/sp/mismatch --quiet
-# sp trained for robustness: ±20 % plant mismatch, the model predictor (docs/tuning.md).
-out=experiments/tuning/sp_robust
-python -m legjax.tune --scheme sp --mismatch 0.2 --predictor model --out "$out" --force | tee "$out.table.txt"
-mv "$out.table.txt" "$out/heldout.txt"
-rm -f "$out"/checkpoint-*.json
-python -m legjax.mc --scheme sp --gains "$out/gains.json" --predictor model --mismatch 0.2 --n 64 --out "$out/mismatch" --quiet
+# The main job's gains under ±20 % plant mismatch with the model predictor, 64 draws, with plots.
+python -m legjax.mc --scheme sp --gains experiments/tuning/sp/gains.json --predictor model --force-sensor lowpass \
+  --mismatch 0.2 --n 64 --out experiments/tuning/sp/mismatch --force --quiet
+# The risk-averse aggregate: CVaR over the worst quarter of the training rollouts instead of the mean.
+tune sp_cvar --scheme sp --aggregate cvar:0.25
+# K_f under both force sensors: the same job trained with the paper's ideal (algebraic) sensing.
+tune sp_ideal_force --scheme sp --force-sensor ideal
+# The paper's structure (N = 4, the predictor outputs S'(θ̂1): k_pv left at 0) with the same search.
+tune sp_paper_structure --scheme sp --order 4 --tune omega_o,omega_c,b0,Kp,Kf,Delta,k_ff,z0
+# The paper's claim on tuned gains: LADRC-SMC (N = 4, sensor) with the 2 s delay and no predictor.
+tune ladrc4 --scheme ladrc4

@@ -69,3 +69,13 @@ def check_out_dir(directory, force: bool) -> None:
         raise ValueError(f"--out {str(directory)!r} is not empty; pass --force to write into it or choose another --out")
     if not directory.parent.is_dir():
         raise ValueError(f"--out {str(directory)!r}: directory {str(directory.parent)!r} does not exist")
+
+
+def add_force_sensor_arguments(parser, default: str | None = "ideal", default_text: str = "ideal") -> None:
+    """--force-sensor and --force-bandwidth, shared by simulate, mc and tune."""
+    from legjax.config import FORCE_SENSORS
+
+    parser.add_argument("--force-sensor", default=default, choices=FORCE_SENSORS,
+                        help="contact-force measurement: ideal (the paper's, same instant), delay (one step late) or lowpass "
+                             f"(first order, --force-bandwidth, one step late); default {default_text}")  # fmt: skip
+    parser.add_argument("--force-bandwidth", type=float, default=None, help="bandwidth ω_f of the lowpass force sensor in rad/s (default 200)")

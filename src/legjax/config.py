@@ -35,6 +35,7 @@ PAPER_NAMES = {
 }
 LADRC_SCHEMES = ("ladrc", "ladrc4", "sp")
 SMC_REFERENCES = ("setpoint", "feedforward")
+FORCE_SENSORS = ("ideal", "delay", "lowpass")
 _DELAY_SCHEMES = ("ladrc4", "sp")  # the paper's third group: sensor, 2 s delay, saturation
 
 
@@ -56,6 +57,10 @@ class Config:
     smc_reference: how the SMC treats the LADRC's command θ1d*: 'setpoint' (θ̇1d* = θ̈1d* = 0)
       or 'feedforward' (the outer reference's analytic derivatives).
     s_min: regular set |sin θ1| ≥ s_min for the force metrics (MODEL.md §3).
+    force_sensor: the contact-force measurement the controllers feed back: 'ideal' (the paper's:
+      the force of the same instant, an exactly solved algebraic loop), 'delay' (the sample of the
+      previous step) or 'lowpass' (a first-order filter of bandwidth `Params.force_bandwidth`,
+      sampled once per step, so also one step late); docs/model.md.
     min_hold: shortest sample-and-hold period (s) of the uniform disturbance that the rollout draws
       for: it draws ⌊T/min_hold⌋ + 1 intervals up front, and `DisturbanceParams.hold_time` may be any
       traced value ≥ min_hold (default 0.1 s, the Simulink block's sample time).
@@ -75,6 +80,7 @@ class Config:
     smc_reference: str = "setpoint"
     s_min: float = 0.05
     min_hold: float = 0.1
+    force_sensor: str = "ideal"
 
     def __post_init__(self):
         _one_of("scheme", self.scheme, SCHEMES)
@@ -82,6 +88,7 @@ class Config:
         _one_of("predictor", self.predictor, PREDICTORS)
         _one_of("leso", self.leso, DISCRETIZATIONS)
         _one_of("smc_reference", self.smc_reference, SMC_REFERENCES)
+        _one_of("force_sensor", self.force_sensor, FORCE_SENSORS)
         dt, T = _positive_float("dt", self.dt), _positive_float("T", self.T)
         if dt > T:
             raise ValueError(f"dt={dt!r} must not exceed T={T!r}")
@@ -141,6 +148,7 @@ class Params(NamedTuple):
     sensor: the real sensor S; predictor_sensor: the predictor's model S'.
     sensor_delay (D^s), predictor_delay (D'^s), control_delay (D^c): seconds.
     torque_limit: motor saturation (N·m).
+    force_bandwidth: ω_f (rad/s) of the 'lowpass' force sensor (Config.force_sensor).
     """
 
     gains: Any
@@ -155,6 +163,7 @@ class Params(NamedTuple):
     predictor_delay: jax.Array
     control_delay: jax.Array
     torque_limit: jax.Array
+    force_bandwidth: jax.Array = 200.0
 
 
 def table2_gains(scheme: str, order: int | None = None):
@@ -183,6 +192,7 @@ def default_params(config: Config) -> Params:
         predictor_delay=delay,
         control_delay=jnp.asarray(0.0),
         torque_limit=jnp.asarray(200.0),
+        force_bandwidth=jnp.asarray(200.0),
     )
 
 
@@ -192,8 +202,8 @@ def default_params(config: Config) -> Params:
 _GAIN_TYPES = {"mpc": MPCGains, "smc": SMCGains, "ladrc": LADRCSMCGains, "ladrc4": LADRCSMCGains, "sp": LADRCSMCGains}
 _POSITIVE_GAINS = ("Kp", "Kf", "Delta", "omega_o", "omega_c", "b0", "k1", "k2", "k3")
 # Gains a gains file may leave out, with the value that reproduces files written before they
-# existed: k_ff = 0 is the paper's set-point mode.
-_OPTIONAL_GAINS = {scheme: {"k_ff": 0.0} for scheme in ("ladrc", "ladrc4", "sp")}
+# existed: k_ff = 0 is the paper's set-point mode, k_pv = 0 the paper's Smith predictor (Eq. 30).
+_OPTIONAL_GAINS = {scheme: {"k_ff": 0.0, "k_pv": 0.0} for scheme in ("ladrc", "ladrc4", "sp")}
 
 
 def gain_names(scheme: str) -> tuple[str, ...]:
@@ -305,6 +315,10 @@ def _check_gains(scheme: str, gains, order: int | None):
             raise ValueError(f"gain {name}={array.tolist()!r} must be > 0")
         if array is not None and name == "k_ff" and not 0.0 <= float(array) <= 1.0:
             raise ValueError(f"gain k_ff={float(array)!r} must be in [0, 1] (0: set-point mode, 1: full feedforward)")
+        if array is not None and name == "k_pv" and not 0.0 <= float(array) <= 1.0:
+            raise ValueError(f"gain k_pv={float(array)!r} must be in [0, 1] (0: the predictor outputs S'(θ̂1), 1: θ̂1)")
+        if array is not None and name == "k_pv" and scheme != "sp" and float(array) != 0.0:
+            raise ValueError(f"gain k_pv={float(array)!r} is the Smith predictor's output weight; scheme {scheme!r} has no predictor, so it must be 0")
 
 
 def validate(config: Config, params: Params) -> None:
@@ -352,6 +366,9 @@ def validate(config: Config, params: Params) -> None:
     limit = _leaf("torque_limit", params.torque_limit, ())
     if limit is not None and limit <= 0:
         raise ValueError(f"torque_limit={float(limit)!r} must be > 0 N·m")
+    bandwidth = _leaf("force_bandwidth", params.force_bandwidth, ())
+    if bandwidth is not None and bandwidth <= 0:
+        raise ValueError(f"force_bandwidth={float(bandwidth)!r} must be > 0 rad/s")
     capacities = {
         "sensor_delay": ("max_delay", config.max_delay),
         "predictor_delay": ("max_delay", config.max_delay),

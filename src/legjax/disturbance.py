@@ -21,6 +21,7 @@ import jax.numpy as jnp
 DISTURBANCES = ("none", "step", "uniform", "pulse")
 DISTURBANCE_STREAM = 0
 PLANT_STREAM = 1
+DELAY_STREAM = 2  # the tuner's per-rollout true sensor delay (`--delay-mismatch`)
 
 
 class DisturbanceParams(NamedTuple):

@@ -39,6 +39,13 @@ def _force_row(terms: ReducedTerms) -> tuple:
     return tuple(terms.J[j] - jml * L[j] for j in range(2))
 
 
+def _force_equation(terms: ReducedTerms, dtheta1: jax.Array, d) -> tuple:
+    """(n, J Jᵀ, load) of (J Jᵀ) f = n·(τ + load), load = d − C L θ̇1 − G (Eqs. 5, 8)."""
+    n = _force_row(terms)
+    jjt = terms.J[0] * terms.J[0] + terms.J[1] * terms.J[1]
+    return n, jjt, tuple(d[j] - terms.CL[j] * dtheta1 - terms.G[j] for j in range(2))
+
+
 def solve_force_loop(
     terms: ReducedTerms,
     dtheta1: jax.Array,
@@ -63,9 +70,7 @@ def solve_force_loop(
     patterns are unrolled and the choice made by comparisons, so that the step has no gather (whose
     transpose, a scatter, would keep XLA:CPU from compiling the backward loop as one function).
     """
-    n = _force_row(terms)
-    jjt = terms.J[0] * terms.J[0] + terms.J[1] * terms.J[1]
-    load = tuple(d[j] - terms.CL[j] * dtheta1 - terms.G[j] for j in range(2))
+    n, jjt, load = _force_equation(terms, dtheta1, d)
     n_load = n[0] * load[0] + n[1] * load[1]
     f_free = _safe_divide(n[0] * (tau_a[0] + load[0]) + n[1] * (tau_a[1] + load[1]), jjt - (n[0] * tau_b[0] + n[1] * tau_b[1]))
     if not saturate:
@@ -96,3 +101,23 @@ def solve_force_loop(
     tau = tuple(tau_a[j] + tau_b[j] * f_best for j in range(2))
     tau_applied = tuple(jnp.where(sigma_best[j] == 0.0, tau[j], sigma_best[j] * torque_limit) for j in range(2))
     return ForceLoopSolution(f_best, tau, tau_applied)
+
+
+def sampled_force_loop(
+    terms: ReducedTerms,
+    dtheta1: jax.Array,
+    tau_a,
+    tau_b,
+    d,
+    torque_limit: jax.Array,
+    saturate: bool,
+    f_measured: jax.Array,
+) -> ForceLoopSolution:
+    """The loop with a sampled force sensor: the controller feeds back `f_measured` (a value of an
+    earlier step), so the command τ_a + τ_b f_measured is explicit and the force it causes follows
+    from Eqs. (8)-(10) directly, with no algebraic loop (docs/model.md, 'Force sensing')."""
+    n, jjt, load = _force_equation(terms, dtheta1, d)
+    tau = tuple(tau_a[j] + tau_b[j] * f_measured for j in range(2))
+    applied = tuple(jnp.clip(tau[j], -torque_limit, torque_limit) for j in range(2)) if saturate else tau
+    f = _safe_divide(n[0] * (applied[0] + load[0]) + n[1] * (applied[1] + load[1]), jjt)
+    return ForceLoopSolution(f, tau, applied)

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from legjax._fusion import materialize
 from legjax.config import Config, Params, validate
 from legjax.plant import knee_angle
-from legjax.rollout import Trajectory, _check_environment, check_checkpoint, closed_loop, segmented_scan
+from legjax.rollout import Trajectory, _check_environment, check_checkpoint, closed_loop, regular_weight, segmented_scan
 
 
 class MetricSample(NamedTuple):
@@ -35,13 +35,14 @@ class MetricSample(NamedTuple):
     tau: tuple  # commanded (τ1, τ2)
     tau_applied: tuple
     regular: jax.Array  # bool
+    regular_weight: jax.Array | None = None  # the loss's smooth version of `regular` (rollout_metrics only)
 
 
 _INTEGRALS = ("theta1", "theta2", "f", "f_unmasked")
 _PEAKS = ("ef", "ef_unmasked")
 
 
-def _init(dtype, t_settle: float | None) -> dict:
+def _init(dtype, t_settle: float | None, smooth: bool = False) -> dict:
     zero = jnp.zeros((), dtype)
     acc = {f"{kind}_{name}": zero for name in _INTEGRALS for kind in ("ise", "iae", "itae")}
     peaks = _PEAKS + (("ef_settled",) if t_settle is not None else ())
@@ -52,6 +53,8 @@ def _init(dtype, t_settle: float | None) -> dict:
     acc.update(regular_count=zero, saturated_count=zero, peak_tau1=zero, peak_tau2=zero, torque_excess=zero)
     if t_settle is not None:
         acc.update(ise_theta1_settled=zero, ise_f_settled=zero, peak_tau_settled=zero)
+    if smooth:
+        acc["ise_f_smooth"] = zero
     return acc
 
 
@@ -95,6 +98,8 @@ def _update(acc: dict, s: MetricSample, *, n_samples: int, dt: float, t_settle: 
     if torque_limit is not None:  # the tuning loss's penalty on commanded torque beyond the limit
         excess = [jnp.maximum(a - torque_limit, 0.0) / torque_limit for a in tau_abs]
         out["torque_excess"] = acc["torque_excess"] + jnp.where(w > 0, excess[0] * excess[0] + excess[1] * excess[1], 0.0)
+    if s.regular_weight is not None:  # ISE_f under the smooth regular-set weight (the tuning loss's)
+        out["ise_f_smooth"] = acc["ise_f_smooth"] + w * s.regular_weight * (e_f * e_f)
     if t_settle is not None:
         settled = s.t >= t_settle
         out["ise_theta1_settled"] = acc["ise_theta1_settled"] + jnp.where(settled, w, 0.0) * (e_theta1 * e_theta1)
@@ -123,6 +128,8 @@ def _final(acc: dict, *, n_samples: int, dt: float, diverged, t_diverged, t_sett
     if t_settle is not None:
         for name in ("ise_theta1_settled", "ise_f_settled", "peak_tau_settled"):
             out[name] = acc[name]
+    if "ise_f_smooth" in acc:
+        out["ise_f_smooth"] = acc["ise_f_smooth"]
     out["masked_fraction"] = (n_samples - acc["regular_count"]) / n_samples
     out["peak_tau1"], out["peak_tau2"] = acc["peak_tau1"], acc["peak_tau2"]
     out["saturated_fraction"] = acc["saturated_count"] / n_samples
@@ -170,11 +177,11 @@ def _rollout_metrics(config: Config, params: Params, key: jax.Array, t_settle, c
         k, ref = inp
         t = k.astype(dtype) * dt
         s = MetricSample(k, t, (sample.theta1, knee_angle(sample.theta1)), (ref.theta[0], ref.theta[1]), sample.f, ref.f,
-                         sample.tau, sample.tau_applied, regular)  # fmt: skip
+                         sample.tau, sample.tau_applied, regular, regular_weight(sample.theta1, config.s_min))  # fmt: skip
         band = (ref.theta1 - sample.theta1, jnp.where(regular, ref.f - sample.f, jnp.nan)) if band_stride else None
         return (state, update(acc, s)), band
 
-    carry = (state, _init(dtype, t_settle))
+    carry = (state, _init(dtype, t_settle, smooth=True))
     if band_stride or checkpoint:
         (final, acc), bands = segmented_scan(body, carry, inputs, n_samples, band_stride or checkpoint, remat=bool(checkpoint),
                                              keep="first" if band_stride else "none")  # fmt: skip

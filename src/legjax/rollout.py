@@ -36,7 +36,7 @@ from legjax.controllers.mpc import mpc_torque
 from legjax.controllers.smc import smc_torque
 from legjax.controllers.smith_predictor import smith_measurement
 from legjax.disturbance import disturbance, draw
-from legjax.force_loop import solve_force_loop
+from legjax.force_loop import sampled_force_loop, solve_force_loop
 from legjax.plant import joint_state, reduced_terms, rk4_step
 from legjax.reference import reference
 from legjax.sensor import sensor_at_rest, sensor_discrete
@@ -87,6 +87,7 @@ class LoopState(NamedTuple):
     predictor_buffer: jax.Array  # D'^s delay line, or (0,)
     model_x: tuple  # the model predictor's nominal leg (θ1, θ̇1), or ()
     control_buffer: jax.Array  # D^c delay line on u, or (0,)
+    f_measured: tuple  # the sampled force sensor's output (f_m,), or () for the ideal sensor
     diverged: jax.Array  # () bool
     t_diverged: jax.Array  # () s
 
@@ -133,14 +134,17 @@ def _inner_reference(config: Config, params: Params, ref, u):
     return u, k_ff * ref.dtheta1, k_ff * ref.ddtheta1
 
 
-def _inner_loop(config: Config, params: Params, plant, x, ref, u, d):
-    """SMC or MPC torque on the leg `plant` at state x, and the exactly solved force loop."""
+def _inner_loop(config: Config, params: Params, plant, x, ref, u, d, f_measured=()):
+    """SMC or MPC torque on the leg `plant` at state x, and the exactly solved force loop (or, with
+    a sampled force sensor, the force the command causes)."""
     terms = reduced_terms(params.nominal, x)
     if config.scheme == "mpc":
         tau_a, tau_b = mpc_torque(params.gains, terms, (ref.theta[0], ref.theta[1]), ref.f)
     else:
         gains = params.gains if config.scheme == "smc" else params.gains.smc
         tau_a, tau_b = smc_torque(gains, terms, *_inner_reference(config, params, ref, u), ref.f)
+    if f_measured:
+        return sampled_force_loop(reduced_terms(plant, x), x[1], tau_a, tau_b, d, params.torque_limit, config.saturation, f_measured[0])
     # The force loop closes through the real leg; XLA merges the two evaluations when plant is nominal.
     return solve_force_loop(reduced_terms(plant, x), x[1], tau_a, tau_b, d, params.torque_limit, config.saturation)
 
@@ -151,8 +155,10 @@ def _initial_state(config: Config, params: Params, pre: _Precomputed) -> LoopSta
     x0 = (params.x0[0], params.x0[1])
     state = LoopState(
         x=x0, z=(), sensor=(), sensor_buffer=empty, predictor_sensor=(), predictor_buffer=empty, model_x=(),
-        control_buffer=empty, diverged=jnp.asarray(False), t_diverged=jnp.asarray(-1.0, dtype=dtype),
+        control_buffer=empty, f_measured=(), diverged=jnp.asarray(False), t_diverged=jnp.asarray(-1.0, dtype=dtype),
     )  # fmt: skip
+    if config.force_sensor != "ideal":  # before the first sample, the sensor reads the reference f_d(0)
+        state = state._replace(f_measured=(reference(params.reference, jnp.zeros_like(x0[0])).f,))
     if config.scheme not in LADRC_SCHEMES:
         return state
     n_sensor = delay_line.buffer_length(config.max_delay, config.dt)
@@ -206,6 +212,8 @@ def _outer_loop(config: Config, params: Params, pre: _Precomputed, state: LoopSt
             y_hat_delayed, nxt["predictor_buffer"] = delay_line.delay_step(state.predictor_buffer, k, y_hat, params.predictor_delay, dt)
         if config.sensor:
             nxt["predictor_sensor"] = _linear_update(*pre.predictor_sensor, state.predictor_sensor, source)
+        if config.sensor:  # k_pv blends the sensed prediction S'(θ̂1) with θ̂1 itself (0: Eq. 30)
+            y_hat = y_hat + params.gains.k_pv * (source - y_hat)
         measurement = smith_measurement(y, y_hat, y_hat_delayed)
     u_cmd = ladrc_control(params.gains.ladrc, pre.beta_c, state.z, ref.theta1)
     u = u_cmd
@@ -238,11 +246,14 @@ def _step(config: Config, params: Params, pre: _Precomputed, state: LoopState, i
         u, measurement, nxt = _outer_loop(config, params, pre, state, k, ref)
     else:
         u, measurement, nxt = ref.theta1, x[0], {}
-    loop = _inner_loop(config, params, params.plant, x, ref, u, d)
+    loop = _inner_loop(config, params, params.plant, x, ref, u, d, state.f_measured)
+    if state.f_measured:  # the sensor samples this step's force; the controller sees it next step
+        a = jnp.exp(-params.force_bandwidth * dt) if config.force_sensor == "lowpass" else 0.0
+        nxt["f_measured"] = (a * state.f_measured[0] + (1.0 - a) * loop.f,)
     nxt["x"] = rk4_step(params.plant, x, (loop.tau_applied[0] + d0, loop.tau_applied[1] + d1), dt)
 
     candidate = state._replace(**nxt)
-    finite = _all_finite((candidate.x, candidate.z, candidate.model_x, loop.f, loop.tau_cmd, u))
+    finite = _all_finite((candidate.x, candidate.z, candidate.model_x, candidate.f_measured, loop.f, loop.tau_cmd, u))
     bad = ~finite | (jnp.abs(candidate.x[0]) > THETA1_LIMIT) | (jnp.abs(candidate.x[1]) > DTHETA1_LIMIT)
     # Steps past the horizon only pad a segmented scan to whole segments: they change nothing.
     bad = bad & (k <= config.n_steps)
@@ -373,6 +384,16 @@ def _rollout(config: Config, params: Params, key: jax.Array, checkpoint: int | N
 def is_regular(theta1: jax.Array, s_min: float) -> jax.Array:
     """The regular set |sin θ1| ≥ s_min of MODEL.md §3, where the force is observable."""
     return jnp.abs(sincos(theta1)[0]) >= s_min
+
+
+def regular_weight(theta1: jax.Array, s_min: float) -> jax.Array:
+    """A C¹ version of the regular-set indicator for the tuning loss: smoothstep of |sin θ1| over
+    [s_min/2, 3·s_min/2], so 0 deep in the singular band, ½ at its edge and 1 on the regular set
+    beyond 1.5·s_min. (The metrics keep the hard mask.)"""
+    if s_min == 0.0:
+        return jnp.ones_like(theta1)
+    x = jnp.clip((jnp.abs(sincos(theta1)[0]) - 0.5 * s_min) / s_min, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
 
 
 def default_checkpoint(config: Config) -> int:

@@ -6,7 +6,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from legjax.config import Config, Params, default_params, gains_from_dict
+from legjax.config import LADRC_SCHEMES, Config, Params, default_params, gains_from_dict
 from legjax.io import load_gains_file
 from legjax.metrics import compute_metrics, metrics_to_json
 from legjax.rollout import Trajectory, rollout
@@ -36,6 +36,7 @@ def configure(
     saturation: bool | float | None = None,
     predictor: str = "oracle",
     gains: dict | str | os.PathLike | None = None,
+    force_bandwidth: float | None = None,
     **options,
 ) -> tuple[Config, Params]:
     """Config and Params for a run, with every value checked (ValueError names the bad one).
@@ -43,7 +44,9 @@ def configure(
     delay: the sensor delay D^s in seconds (also the predictor's D'^s); default 2 s for ladrc4
       and sp, 0 otherwise. control_delay: D^c (s) between the LADRC and the SMC.
     saturation: None for the scheme default, False for none, True for ±200 N·m, or a limit in N·m.
-    gains: a mapping of every gain of the scheme, or the path of a JSON gains file.
+    gains: a mapping of every gain of the scheme, or the path of a JSON gains file. For the LADRC
+      schemes the length of its ẑ(0) sets the LESO order N (N + 1 components) unless `order` is given.
+    force_bandwidth: ω_f (rad/s) of the force sensor when force_sensor='lowpass' (default 200).
     options: further Config fields (order, sensor, leso, smc_reference, s_min, max_delay, …).
     """
     limit = None
@@ -58,6 +61,12 @@ def configure(
         options["max_delay"] = float(delay)
     if control_delay and "max_control_delay" not in options:
         options["max_control_delay"] = float(control_delay)
+    if isinstance(gains, (str, os.PathLike)):
+        gains = load_gains_file(gains, scheme)
+    if scheme in LADRC_SCHEMES and isinstance(gains, dict) and "order" not in options:
+        z0 = gains.get("z0")  # N + 1 components: a LADRC gains set carries its LESO order N
+        if isinstance(z0, (list, tuple)) and len(z0) >= 2:
+            options["order"] = len(z0) - 1
     config = Config(scheme=scheme, disturbance=disturbance, T=T, dt=dt, saturation=saturation, predictor=predictor, **options)
     params = default_params(config)
     if delay is not None:
@@ -65,9 +74,13 @@ def configure(
     params = params._replace(control_delay=jnp.asarray(float(control_delay)))
     if limit is not None:
         params = params._replace(torque_limit=jnp.asarray(limit))
+    if force_bandwidth is not None:
+        if isinstance(force_bandwidth, bool) or not isinstance(force_bandwidth, (int, float)) or not 0 < force_bandwidth < float("inf"):
+            raise ValueError(f"force_bandwidth={force_bandwidth!r} must be a positive number of rad/s")
+        if config.force_sensor != "lowpass":
+            raise ValueError(f"force_bandwidth={force_bandwidth!r} applies only to force_sensor='lowpass', not {config.force_sensor!r}")
+        params = params._replace(force_bandwidth=jnp.asarray(float(force_bandwidth)))
     if gains is not None:
-        if isinstance(gains, (str, os.PathLike)):
-            gains = load_gains_file(gains, scheme)
         params = params._replace(gains=gains_from_dict(scheme, gains, config.order))
     return config, params
 

@@ -6,7 +6,7 @@ Example: python -m legjax.simulate --scheme sp --disturbance uniform --seed 0 --
 import json
 import sys
 
-from legjax._cli import ArgumentParser, UsageError, announce_float64, fail, parse_float_or_none, start_jax
+from legjax._cli import ArgumentParser, UsageError, add_force_sensor_arguments, announce_float64, fail, parse_float_or_none, start_jax
 
 PROG = "python -m legjax.simulate"
 
@@ -29,6 +29,7 @@ def _parser() -> ArgumentParser:
     p.add_argument("--predictor", default="oracle", choices=PREDICTORS, help="Smith predictor for sp (default oracle)")
     p.add_argument("--leso", default="zoh", choices=("zoh", "euler"), help="LESO discretisation (default zoh)")
     p.add_argument("--gains", default=None, help="JSON gains file (every gain of the scheme)")
+    add_force_sensor_arguments(p)
     p.add_argument("--out", default=None, help="write the trajectory to this .npz")
     p.add_argument("--plot", default=None, help="write a figure (.png, .pdf or .svg)")
     return p
@@ -57,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
         config, params = configure(
             args.scheme, disturbance=args.disturbance, T=args.T, dt=args.dt, delay=args.delay,
             control_delay=args.control_delay, saturation=saturation, predictor=args.predictor,
-            gains=args.gains, leso=args.leso,
+            gains=args.gains, leso=args.leso, force_sensor=args.force_sensor, force_bandwidth=args.force_bandwidth,
         )  # fmt: skip
         from legjax.config import validate
 

@@ -1,7 +1,7 @@
 """`python -m legjax.tune --scheme sp`: tune a scheme's gains by gradient descent on the ISE.
 
 Writes into --out DIR (default tune-<scheme>): run.json (the options), checkpoint-*.json every
---checkpoint-every steps, history.csv, gains.json, heldout.csv, before_after.png and loss.png.
+--checkpoint-every steps, history.csv, gains.json, heldout.csv, heldout_conditions.csv, before_after.png and loss.png.
 `--resume DIR` continues from the newest loadable checkpoint; Ctrl-C saves one before exiting.
 """
 
@@ -18,10 +18,19 @@ from pathlib import Path
 
 import numpy as np
 
-from legjax._cli import ArgumentParser, UsageError, announce_float64, check_out_dir, fail, parse_float_or_none, start_jax
+from legjax._cli import (
+    ArgumentParser,
+    UsageError,
+    add_force_sensor_arguments,
+    announce_float64,
+    check_out_dir,
+    fail,
+    parse_float_or_none,
+    start_jax,
+)
 
 PROG = "python -m legjax.tune"
-OWN_FILES = ("run.json", "history.csv", "gains.json", "heldout.csv", "before_after.png", "loss.png")
+OWN_FILES = ("run.json", "history.csv", "gains.json", "heldout.csv", "heldout_conditions.csv", "before_after.png", "loss.png")
 RUN_FORMAT = "legjax-tune-run/1"
 
 
@@ -37,12 +46,13 @@ def _parser() -> ArgumentParser:
     p.add_argument("--disturbance", default="uniform", choices=DISTURBANCES, help="training and held-out disturbance (default uniform)")
     p.add_argument("--delay", type=float, default=None, help="sensor delay in s (default: the scheme's, 2 for ladrc4/sp)")
     p.add_argument("--saturation", type=parse_float_or_none, default="default", help="torque limit in N·m or 'none'")
-    p.add_argument("--predictor", default="oracle", choices=PREDICTORS, help="Smith predictor for sp (default oracle)")
-    p.add_argument("--mismatch", type=float, default=0.0, help="train on true plants with each p_i scaled by U(1−m, 1+m), m ≤ 0.2 (default 0)")
+    p.add_argument("--predictor", default=None, choices=PREDICTORS, help="Smith predictor for sp (default: model for sp)")
+    p.add_argument("--mismatch", type=float, default=None, help="train on true plants with each p_i scaled by U(1−m, 1+m), m < 0.238 (default 0.2 for sp, else 0)")
+    p.add_argument("--delay-mismatch", type=float, default=None, help="train with each rollout's true sensor delay D·U(1−δ, 1+δ), the predictor keeping D (default 0)")
     p.add_argument("--T", type=float, default=30.0, help="full horizon in s (default 30)")
     p.add_argument("--dt", type=float, default=0.001, help="step in s (default 0.001)")
     p.add_argument("--seed", type=int, default=0, help="seed: training seeds 1000·seed + 0…batch−1, held-out 1000·seed + 500…")
-    p.add_argument("--batch", type=int, default=4, help="training disturbances per step (default 4)")
+    p.add_argument("--batch", type=int, default=None, help="training rollouts per step (default 8 for sp, else 4)")
     p.add_argument("--test", type=int, default=16, help="held-out disturbances (default 16)")
     p.add_argument("--steps", type=int, default=80, help="optimiser steps in all (default 80)")
     p.add_argument("--short-T", type=float, default=10.0, help="horizon of the first stage in s (default 10)")
@@ -52,6 +62,14 @@ def _parser() -> ArgumentParser:
     p.add_argument("--patience", type=int, default=15, help="early stopping patience in full-horizon steps (default 15)")
     p.add_argument("--mode", default="forward", choices=("reverse", "forward"), help="gradient mode (default forward: faster for the default gains, memory independent of T)")
     p.add_argument("--weights", default="1,1,1", help="weights of ISE_θ1, ISE_f and the torque penalty (default 1,1,1)")
+    p.add_argument("--order", type=int, default=None, help="LESO order N of ladrc/ladrc4/sp (default 2 for ladrc and sp, 4 for ladrc4)")
+    p.add_argument("--aggregate", default="mean", help="loss over the training rollouts: 'mean' or 'cvar:α', the mean of the worst α fraction (default mean)")
+    p.add_argument("--starts", type=int, default=None, help="multi-start population size around Table 2 (default 64; 1: Table 2 alone)")
+    p.add_argument("--keep", type=int, default=None, help="population members refined by gradient (default 4)")
+    p.add_argument("--spread", type=float, default=None, help="population spread of the log-space gains, in decades (default 1)")
+    p.add_argument("--population-steps", type=int, default=None, help="Adam steps for each refined member (default 20)")
+    add_force_sensor_arguments(p, default=None, default_text="lowpass for sp, else ideal")
+    p.add_argument("--no-conditions", action="store_true", help="skip the held-out table under mismatch, delay mismatch and the other force sensor")
     p.add_argument("--checkpoint-every", type=int, default=10, help="steps between checkpoints (default 10)")
     p.add_argument("--out", default=None, help="output directory (default tune-<scheme>)")
     p.add_argument("--force", action="store_true", help="write into a non-empty --out directory")
@@ -78,14 +96,21 @@ def _options_from_args(args):
             raise ValueError(f"--bound {item!r} must read NAME=LO:HI") from None
         bounds.append((name, lo, hi))
     saturation = None if args.saturation == "default" else (False if args.saturation is None else args.saturation)
-    return TuneOptions(
-        scheme=args.scheme, tune=tuple(n for n in args.tune.split(",") if n) if args.tune is not None else None,
+    population = {"--keep": args.keep, "--spread": args.spread, "--population-steps": args.population_steps}
+    if args.starts == 1 and any(v is not None for v in population.values()):
+        given = [k for k, v in population.items() if v is not None]
+        raise ValueError(f"{', '.join(given)} shape the population search, which --starts 1 turns off")
+    options = TuneOptions.recommended(
+        args.scheme, tune=tuple(n for n in args.tune.split(",") if n) if args.tune is not None else None,
         bounds=tuple(bounds), disturbance=args.disturbance, delay=args.delay, saturation=saturation,
         predictor=args.predictor, T=args.T, dt=args.dt, seed=args.seed, batch=args.batch, test=args.test,
         steps=args.steps, short_T=args.short_T, short_steps=args.short_steps, lr=args.lr, clip=args.clip,
         patience=args.patience, mode=args.mode, weights=weights, checkpoint_every=args.checkpoint_every,
-        mismatch=args.mismatch,
+        mismatch=args.mismatch, delay_mismatch=args.delay_mismatch, order=args.order, aggregate=args.aggregate, starts=args.starts, keep=args.keep,
+        spread=args.spread, population_steps=args.population_steps, force_sensor=args.force_sensor,
+        force_bandwidth=args.force_bandwidth, conditions=not args.no_conditions,
     )  # fmt: skip
+    return options
 
 
 def _options_to_json(options) -> dict:
@@ -140,6 +165,18 @@ def _git_commit() -> str | None:
     if sha.returncode != 0:
         return None
     return sha.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+
+
+def json_safe(obj):
+    """obj with every non-finite float as None (JSON has no inf or NaN, and gains files refuse
+    them): a diverged baseline's loss is +inf."""
+    if isinstance(obj, float):
+        return obj if np.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    return obj
 
 
 def _write_csv(path: Path, rows: list[dict]) -> None:
@@ -212,8 +249,12 @@ def main(argv: list[str] | None = None) -> int:
         return fail(PROG, str(err))
     if not args.quiet:
         announce_float64()
+        for note in tuner.notes:
+            _say(f"legjax.tune: {note}")
     try:
         return _run(tuner, out, run_id, resume=args.resume is not None, force=args.force, quiet=args.quiet, argv=argv)
+    except ValueError as err:  # found at the start of the search (every starting point diverges)
+        return fail(PROG, str(err))
     except KeyboardInterrupt:  # outside the steps (set-up, the held-out evaluation): nothing to save
         resumable = (out / "run.json").is_file()
         hint = f"; continue with --resume {out}" if resumable else ""
@@ -238,20 +279,28 @@ def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, quiet: boo
             _say(f"legjax.tune: {w}")
         if state_json is None:
             _say("legjax.tune: no loadable checkpoint; starting from the first step", quiet)
-            state, opt_state = tuner.initial()
+            state, opt_state = tuner.initial(lambda text: _say(text, quiet))
         else:
             from legjax.tuning.optimize import TrainState
 
             state = TrainState.from_json(state_json)
+            tuner.restore(state)
             _say(f"legjax.tune: resuming {out} at step {state.step}", quiet)
     else:
+        created = not out.exists()
         out.mkdir(exist_ok=True)
         if force:  # files of an earlier run in this directory must not mix with this one
             for path in checkpoint.checkpoints(out) + [out / name for name in OWN_FILES]:
                 path.unlink(missing_ok=True)
         command = " ".join(["python -m legjax.tune"] + [shlex.quote(a) for a in argv])
         write_json(out / "run.json", {"format": RUN_FORMAT, "run_id": run_id, "command": command, "options": _options_to_json(options)})
-        state, opt_state = tuner.initial()
+        try:
+            state, opt_state = tuner.initial(lambda text: _say(text, quiet))
+        except ValueError:  # nothing was tuned: leave the directory as it was, reusable without --force
+            (out / "run.json").unlink(missing_ok=True)
+            if created and not any(out.iterdir()):
+                out.rmdir()
+            raise
     labels = ", ".join(tuner.space.labels)
     _say(f"legjax.tune: {options.scheme}, tuning {labels} on {options.batch} {options.disturbance} disturbances; "
          f"{options.short_steps} steps at T = {options.short_T:g} s, then up to {options.steps - options.short_steps} at T = {options.T:g} s; "
@@ -282,13 +331,24 @@ def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, quiet: boo
 
 
 def _finish(tuner, state, out: Path, elapsed: float, quiet: bool) -> int:
+    import dataclasses
+
     import jax
     import jax.numpy as jnp
 
-    from legjax.config import PAPER_NAMES, gains_to_dict
+    from legjax.config import PAPER_NAMES, default_params, gains_to_dict
     from legjax.io import write_json
     from legjax.rollout import rollout
-    from legjax.tuning.report import format_table, held_out, plot_before_after, plot_history, table_rows
+    from legjax.tuning.report import (
+        MISMATCH_DRAWS,
+        format_conditions,
+        format_table,
+        held_out,
+        held_out_conditions,
+        plot_before_after,
+        plot_history,
+        table_rows,
+    )
 
     options = tuner.options
     tuned = tuner.space.decode(jnp.asarray(state.best_phi), tuner.params.gains)
@@ -297,17 +357,26 @@ def _finish(tuner, state, out: Path, elapsed: float, quiet: bool) -> int:
     rows = table_rows(results)
     print(format_table(rows, options.test))
     _write_csv(out / "heldout.csv", rows)
+    condition_rows = None
+    if options.conditions:
+        _say(f"legjax.tune: evaluating both under the held-out conditions (mismatch: {MISMATCH_DRAWS} plants)", quiet)
+        condition_rows = held_out_conditions(tuner, tuned)
+        print(format_conditions(condition_rows))
+        _write_csv(out / "heldout_conditions.csv", condition_rows)
     key = jax.random.PRNGKey(options.test_seeds[0])
-    base_traj = rollout(tuner.config, tuner.params, key)
+    # "Before" is the paper's Table 2 in the paper's structure (its LESO order, k_pv = 0), under
+    # the run's conditions: what the tuning improves on, even where the search started elsewhere.
+    paper_config, paper_params = dataclasses.replace(options, order=None, delay_mismatch=0.0).setup(options.T)
+    base_traj = rollout(paper_config, paper_params._replace(gains=default_params(paper_config).gains), key)
     tuned_traj = rollout(tuner.config, tuner.params._replace(gains=tuned), key)
     limit = float(tuner.params.torque_limit) if tuner.config.saturation else None
-    title = f"{PAPER_NAMES[options.scheme]}: Table 2 vs tuned, held-out seed {options.test_seeds[0]}"
+    title = f"{PAPER_NAMES[options.scheme]}: Table 2 vs tuned, held-out seed {options.test_seeds[0]}, {tuner.config.force_sensor} force sensing"
     plot_before_after(out / "before_after.png", base_traj, tuned_traj, limit, title)
     plot_history(out / "loss.png", state.history, f"{options.scheme}: training loss")
     # gains.json comes last: its presence means the run finished, so an interrupted one resumes.
     run_info = json.loads((out / "run.json").read_text())
     losses = {r["metric"]: r for r in rows}["loss"]
-    write_json(out / "gains.json", {
+    write_json(out / "gains.json", json_safe({
         "scheme": options.scheme,
         "gains": gains_to_dict(tuned),
         "baseline_gains": gains_to_dict(tuner.params.gains),
@@ -318,13 +387,16 @@ def _finish(tuner, state, out: Path, elapsed: float, quiet: bool) -> int:
             "heldout_baseline": losses["baseline"], "heldout_tuned": losses["tuned"], "heldout_ratio": losses["ratio"],
         },
         "heldout_diverged": {"baseline": int(np.sum(results["baseline"]["diverged"])), "tuned": int(np.sum(results["tuned"]["diverged"]))},
+        "heldout_conditions": condition_rows,
+        "population": state.population,
+        "notes": tuner.notes,
         "train_seeds": options.train_seeds, "test_seeds": options.test_seeds,
         "steps_run": state.step, "stopped_early": state.stopped_early,
         "command": run_info["command"], "options": run_info["options"],
         "versions": _versions(), "git_commit": _git_commit(),
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "elapsed_s": elapsed,
-    })  # fmt: skip
-    _say(f"legjax.tune: wrote {out}/gains.json, history.csv, heldout.csv, before_after.png, loss.png", quiet)
+    }))  # fmt: skip
+    _say(f"legjax.tune: wrote {out}/gains.json, history.csv, heldout.csv, heldout_conditions.csv, before_after.png, loss.png", quiet)
     _say(f"legjax.tune: replay with: python -m legjax.simulate --scheme {options.scheme} --gains {out}/gains.json --plot tuned.png", quiet)
     return 0
 

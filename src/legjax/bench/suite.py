@@ -31,7 +31,7 @@ class Setup(NamedTuple):
     grad_T: tuple[float, ...]  # horizons of the gradient memory figures
     grad_scheme: str = "sp"  # whose tuning loss is differentiated
     # The tuned leaves: issue 10's set, the 7 gains of Table 2 (the tuner's default adds k_ff and
-    # ẑ(0), 13 leaves in all for sp; docs/tuning.md has their cost). None: the scheme's default set.
+    # ẑ(0) and k_pv, 14 leaves in all for sp at N = 4; docs/tuning.md has their cost). None: the scheme's default set.
     grad_tune: tuple[str, ...] | None = ("omega_o", "omega_c", "b0", "Kp", "Kf", "Delta")
 
     @property

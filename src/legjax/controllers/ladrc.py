@@ -30,7 +30,12 @@ class LADRCSMCGains(NamedTuple):
     k_ff ∈ [0, 1] is legjax's addition: the SMC follows the LADRC's command θ1d* with
     θ̇1d* = k_ff θ̇1d and θ̈1d* = k_ff θ̈1d, the outer reference's derivatives as feedforward.
     k_ff = 0 is the paper's set-point mode (Table 2), k_ff = 1 full feedforward
-    (docs/model.md)."""
+    (docs/model.md).
+
+    k_pv ∈ [0, 1], legjax's addition for the Smith predictor (`sp` only; 0 elsewhere): the
+    predictor's undelayed output is ŷ = S'(θ̂1) + k_pv·(θ̂1 − S'(θ̂1)). k_pv = 0 is Eq. (30), which
+    feeds the LESO the *sensed* angle and so makes the sensor's phase lag part of what the loop
+    tracks; k_pv = 1 feeds it the process variable θ̂1 itself (docs/model.md)."""
 
     omega_o: jax.Array
     omega_c: jax.Array
@@ -40,6 +45,7 @@ class LADRCSMCGains(NamedTuple):
     Kf: jax.Array
     Delta: jax.Array
     k_ff: jax.Array = 0.0
+    k_pv: jax.Array = 0.0
 
     @property
     def ladrc(self) -> LADRCGains:
@@ -59,7 +65,7 @@ def table2_ladrc_smc(order: int) -> LADRCSMCGains:
     else:
         omega_o, omega_c, b0, z0 = 5.0, 10.0, 100.0, [0.0] * (order + 1)
     a = jnp.asarray
-    return LADRCSMCGains(a(omega_o), a(omega_c), a(b0), a(z0), a([5.0, 2.0]), a(140.0), a(0.3), a(0.0))
+    return LADRCSMCGains(a(omega_o), a(omega_c), a(b0), a(z0), a([5.0, 2.0]), a(140.0), a(0.3), a(0.0), a(0.0))
 
 
 def observer_gains(omega_o: jax.Array, order: int) -> jax.Array:

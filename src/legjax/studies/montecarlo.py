@@ -17,7 +17,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from legjax.config import Config, Params
-from legjax.disturbance import PLANT_STREAM
+from legjax.disturbance import DELAY_STREAM, PLANT_STREAM
 from legjax.metrics import rollout_metrics
 
 # e_θ1(t) and e_f(t) are kept on a coarser grid for the percentile bands (every BAND_STRIDE steps).
@@ -41,8 +41,7 @@ class Study:
             raise ValueError(f"n={self.n!r} must be a positive integer")
         if isinstance(self.chunk, bool) or not isinstance(self.chunk, int) or self.chunk < 1:
             raise ValueError(f"chunk={self.chunk!r} must be a positive integer")
-        if not (isinstance(self.mismatch, (int, float)) and 0.0 <= self.mismatch < 1.0):
-            raise ValueError(f"mismatch={self.mismatch!r} must be in [0, 1)")
+        check_mismatch(self.mismatch, np.asarray(self.params.plant.p))
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed < 2**32:
             raise ValueError(f"seed={self.seed!r} must be an integer in [0, 2**32)")
         if self.delays is not None:
@@ -87,6 +86,33 @@ def sample_inputs(study: Study, indices: jax.Array) -> tuple[jax.Array, jax.Arra
     if study.mismatch == 0.0:
         return keys, jnp.broadcast_to(p0, (indices.shape[0], p0.shape[0]))
     return keys, perturbed_plants(keys, p0, study.mismatch)
+
+
+def perturbed_delays(keys: jax.Array, delay: float, m: float) -> jax.Array:
+    """A true sensor delay per key, delay·U(1 − m, 1 + m), from the key's delay stream
+    (`fold_in(key, DELAY_STREAM)`, independent of the disturbance's and the plant's): (len(keys),)."""
+    def draw(key):
+        return jax.random.uniform(jax.random.fold_in(key, DELAY_STREAM), (), minval=1 - m, maxval=1 + m)
+
+    return delay * jax.vmap(draw)(keys)
+
+
+def mismatch_limit(p0) -> float:
+    """The largest mismatch m for which every perturbed leg keeps M_L > 0 for every θ.
+
+    M_L > 0 for all θ needs p1 + p2 > 2·p3 (config.validate). The worst draw scales p1, p2 by
+    1 − m and p3 by 1 + m, so every draw is valid iff m < (p1 + p2 − 2·p3) / (p1 + p2 + 2·p3):
+    0.238 for the paper's leg (issue 11: M_L could vanish from m ≈ 0.24 on)."""
+    p1, p2, p3 = (float(v) for v in np.asarray(p0)[:3])
+    return (p1 + p2 - 2.0 * p3) / (p1 + p2 + 2.0 * p3)
+
+
+def check_mismatch(m, p0) -> None:
+    """ValueError unless 0 ≤ m < mismatch_limit(p0)."""
+    limit = mismatch_limit(p0)
+    if isinstance(m, bool) or not isinstance(m, (int, float)) or not 0.0 <= m < limit:
+        raise ValueError(f"mismatch={m!r} must be in [0, {limit:.4g}): from there on a perturbed leg can have "
+                         "p1 + p2 ≤ 2·p3, where its reduced inertia M_L vanishes")  # fmt: skip
 
 
 def perturbed_plants(keys: jax.Array, p0: jax.Array, m: float) -> jax.Array:

@@ -1,5 +1,7 @@
 """Figures of a Monte Carlo study: percentile bands, histograms, and the delay margin."""
 
+import warnings
+
 import numpy as np
 
 from legjax.io import atomic_path
@@ -26,7 +28,8 @@ def plot_bands(path, samples: dict, dt: float, title: str) -> None:
         data = samples[name][keep]
         t = np.arange(data.shape[1]) * BAND_STRIDE * dt
         if data.shape[0]:
-            with np.errstate(all="ignore"):
+            with warnings.catch_warnings():  # samples where every run is off the regular set are all NaN: a gap
+                warnings.simplefilter("ignore", RuntimeWarning)
                 q = np.nanpercentile(data, [5, 25, 50, 75, 95], axis=0)
             ax.fill_between(t, q[0], q[4], color="C0", alpha=0.2, lw=0, label="5–95 %")
             ax.fill_between(t, q[1], q[3], color="C0", alpha=0.4, lw=0, label="25–75 %")

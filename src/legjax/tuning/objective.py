@@ -1,15 +1,16 @@
 """The tuning loss and its exact gradient.
 
-    L(φ) = mean over training disturbances of
+    L(φ) = mean (or CVaR_α) over the training rollouts that did not diverge of
            w_θ · ISE_θ1 / ISE_θ1⁰ + w_f · ISE_f / ISE_f⁰ + w_τ · P_τ,
     P_τ  = Σ_k Σ_j max(|τ_cmd,j(t_k)| − τ_max, 0)² / τ_max² · dt,
 
-where ISE_f is taken on the regular set (MODEL.md §3), ⁰ marks the training batch's mean under the
-Table 2 gains, and P_τ is a smooth (C¹) penalty on the commanded torque beyond the motor limit (the
+where ISE_f is weighted by a smooth version of the regular set (MODEL.md §3), ⁰ marks the training batch's mean under the
+starting gains (Table 2, or a point of the search where Table 2 diverges on every rollout), and P_τ is a smooth (C¹) penalty on the commanded torque beyond the motor limit (the
 clip itself has zero gradient once saturated). φ are the log-gains of the tuning space.
 """
 
 import functools
+import math
 from typing import NamedTuple
 
 import jax
@@ -36,20 +37,27 @@ class Normalisers(NamedTuple):
 
 class PlantBatch(NamedTuple):
     """Training rollouts that each run a true plant of their own (the controllers keep the nominal
-    one): disturbance keys (B, 2) and true inertial parameters p (B, 5)."""
+    one): disturbance keys (B, 2), true inertial parameters p (B, 5) and, optionally, true sensor
+    delays (B,) (the predictor keeps its own D'^s)."""
 
     keys: jax.Array
     p: jax.Array
+    sensor_delay: jax.Array | None = None
 
 
 def batch_metrics(config: Config, params: Params, keys, checkpoint: int | None = None) -> dict[str, jax.Array]:
     """Metrics of MODEL.md §7 plus the torque penalty, for each key (vmapped; no trajectory is kept).
     `keys` is an array of PRNG keys (the nominal plant) or a PlantBatch."""
     if isinstance(keys, PlantBatch):
-        def one(key, p):
-            return rollout_metrics(config, params._replace(plant=params.plant._replace(p=p)), key, checkpoint=checkpoint)
+        def one(key, p, delay):
+            true = params._replace(plant=params.plant._replace(p=p))
+            if delay is not None:
+                true = true._replace(sensor_delay=delay)
+            return rollout_metrics(config, true, key, checkpoint=checkpoint)
 
-        return jax.vmap(one)(keys.keys, keys.p)
+        if keys.sensor_delay is None:
+            return jax.vmap(lambda key, p: one(key, p, None))(keys.keys, keys.p)
+        return jax.vmap(one)(keys.keys, keys.p, keys.sensor_delay)
     return jax.vmap(lambda key: rollout_metrics(config, params, key, checkpoint=checkpoint))(keys)
 
 
@@ -58,9 +66,16 @@ batch_metrics_jit = jax.jit(batch_metrics, static_argnums=(0, 3))
 
 
 def normalisers_of(m: dict) -> Normalisers:
-    """The batch's mean ISEs from its metrics (under the Table 2 baseline)."""
+    """The batch's mean ISEs from its metrics (under the Table 2 baseline), over the rollouts that
+    did not diverge (all of them if every one did: their frozen ISEs are still finite)."""
     floor = 1e-12  # a baseline that is exactly zero would make the ratio meaningless
-    return Normalisers(jnp.maximum(jnp.mean(m["ise_theta1"]), floor), jnp.maximum(jnp.mean(m["ise_f"]), floor))
+    ok = ~m["diverged"]
+    ok = jnp.where(jnp.any(ok), ok, True)
+
+    def mean(v):
+        return jnp.sum(jnp.where(ok, v, 0.0)) / jnp.sum(ok.astype(v.dtype))
+
+    return Normalisers(jnp.maximum(mean(m["ise_theta1"]), floor), jnp.maximum(mean(m["ise_f_smooth"]), floor))
 
 
 def normalisers(config: Config, params: Params, keys: jax.Array) -> Normalisers:
@@ -69,58 +84,128 @@ def normalisers(config: Config, params: Params, keys: jax.Array) -> Normalisers:
 
 
 def loss_from_metrics(m: dict, weights: Weights, norm: Normalisers) -> jax.Array:
-    """Per-rollout loss from batch metrics (shape of the batch)."""
+    """Per-rollout loss from batch metrics (shape of the batch). The force term uses the smooth
+    regular-set weight (`legjax.rollout.regular_weight`), so the loss has no jump where a sample
+    crosses |sin θ1| = s_min."""
     return (
         weights.theta * m["ise_theta1"] / norm.ise_theta1
-        + weights.force * m["ise_f"] / norm.ise_f
+        + weights.force * m["ise_f_smooth"] / norm.ise_f
         + weights.torque * m["torque_penalty"]
     )
 
 
-def _loss(config: Config, space: TuningSpace, weights: Weights, checkpoint, params: Params, keys, norm, phi):
+class Aggregate(NamedTuple):
+    """How the per-rollout losses of a batch become one number: their mean, or CVaR_α, the mean of
+    the worst ⌈α·B⌉ of the B rollouts (risk-averse; α = 1 is the mean)."""
+
+    kind: str = "mean"
+    alpha: float = 1.0
+
+    @classmethod
+    def parse(cls, text: str) -> "Aggregate":
+        if text == "mean":
+            return cls()
+        kind, _, alpha = text.partition(":")
+        try:
+            value = float(alpha)
+        except ValueError:
+            value = math.nan
+        if kind != "cvar" or not 0.0 < value <= 1.0:
+            raise ValueError(f"aggregate {text!r} must be 'mean' or 'cvar:α' with 0 < α ≤ 1")
+        return cls("cvar", value)
+
+    def __str__(self) -> str:
+        return "mean" if self.kind == "mean" else f"cvar:{self.alpha:g}"
+
+
+MEAN = Aggregate()
+
+
+def aggregate_losses(losses: jax.Array, diverged: jax.Array, aggregate: Aggregate = MEAN) -> jax.Array:
+    """One loss for a batch of per-rollout losses. Diverged rollouts are left out (their frozen
+    state gives a finite loss with a meaningless gradient); if every rollout diverged the loss is
+    +inf, which the tuner rejects. The tuner's step rejection keeps divergence from being free."""
+    ok = ~diverged
+    n_ok = jnp.sum(ok.astype(losses.dtype))
+    if aggregate.kind == "mean":
+        value = jnp.sum(jnp.where(ok, losses, 0.0)) / jnp.maximum(n_ok, 1.0)
+    else:
+        k = max(1, math.ceil(aggregate.alpha * losses.shape[0]))
+        worst, index = jax.lax.top_k(jnp.where(ok, losses, -jnp.inf), k)
+        picked = ok[index]
+        value = jnp.sum(jnp.where(picked, worst, 0.0)) / jnp.maximum(jnp.sum(picked.astype(losses.dtype)), 1.0)
+    return jnp.where(n_ok > 0, value, jnp.inf)
+
+
+def _loss(config: Config, space: TuningSpace, weights: Weights, aggregate: Aggregate, checkpoint, params: Params, keys, norm, phi):
     m = batch_metrics(config, params._replace(gains=space.decode(phi, params.gains)), keys, checkpoint)
-    value = jnp.mean(loss_from_metrics(m, weights, norm))
+    value = aggregate_losses(loss_from_metrics(m, weights, norm), m["diverged"], aggregate)
+    ok = ~m["diverged"]
+
+    def mean(v):
+        return jnp.sum(jnp.where(ok, v, 0.0)) / jnp.maximum(jnp.sum(ok.astype(v.dtype)), 1.0)
+
     aux = {
         "loss": value,
-        "ise_theta1": jnp.mean(m["ise_theta1"]),
-        "ise_f": jnp.mean(m["ise_f"]),
-        "torque_penalty": jnp.mean(m["torque_penalty"]),
+        "ise_theta1": mean(m["ise_theta1"]),
+        "ise_f": mean(m["ise_f"]),
+        "ise_f_smooth": mean(m["ise_f_smooth"]),
+        "torque_penalty": mean(m["torque_penalty"]),
         "diverged": jnp.sum(m["diverged"].astype(jnp.int32)),
+        "diverged_mask": m["diverged"],
     }
     return value, aux
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
-def _evaluate(config: Config, space: TuningSpace, weights: Weights, mode: str, params: Params, keys, norm, phi):
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3, 4))
+def _evaluate(config: Config, space: TuningSpace, weights: Weights, aggregate: Aggregate, mode: str, params: Params, keys, norm, phi):
     if mode == "reverse":
         checkpoint = default_checkpoint(config)
-        (_, aux), g = jax.value_and_grad(lambda p: _loss(config, space, weights, checkpoint, params, keys, norm, p), has_aux=True)(phi)
+        (_, aux), g = jax.value_and_grad(lambda p: _loss(config, space, weights, aggregate, checkpoint, params, keys, norm, p), has_aux=True)(phi)
         return g, aux
-    return jax.jacfwd(lambda p: _loss(config, space, weights, None, params, keys, norm, p), has_aux=True)(phi)
+    return jax.jacfwd(lambda p: _loss(config, space, weights, aggregate, None, params, keys, norm, p), has_aux=True)(phi)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
+def _population_losses(config: Config, space: TuningSpace, weights: Weights, aggregate: Aggregate, params: Params, keys, norm, phis):
+    return jax.vmap(lambda phi: _loss(config, space, weights, aggregate, None, params, keys, norm, phi)[1])(phis)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3, 4))
+def _population_evaluate(config: Config, space: TuningSpace, weights: Weights, aggregate: Aggregate, mode: str, params: Params, keys, norm, phis):
+    return jax.vmap(lambda phi: _evaluate(config, space, weights, aggregate, mode, params, keys, norm, phi))(phis)
 
 
 class Objective(NamedTuple):
     """φ ↦ (gradient, aux) of the tuning loss; one compiled program per (Config, space, weights,
-    mode) and batch shape, shared by every tuner that asks for it (params, keys and normalisers
-    are traced arguments)."""
+    aggregate, mode) and batch shape, shared by every tuner that asks for it (params, keys and
+    normalisers are traced arguments). `losses` and `gradients` do the same for a population of
+    points φ (P, n) in one vmapped call."""
 
     config: Config
     space: TuningSpace
     weights: Weights
+    aggregate: Aggregate
     mode: str
     params: Params
     keys: jax.Array
     norm: Normalisers
 
-    def _args(self, phi):
-        return (self.config, self.space, self.weights, self.mode, self.params, self.keys, self.norm, phi)
-
     def __call__(self, phi):
-        return _evaluate(*self._args(phi))
+        return _evaluate(self.config, self.space, self.weights, self.aggregate, self.mode, self.params, self.keys, self.norm, phi)
+
+    def losses(self, phis):
+        """aux (loss, ISEs, diverged) of each row of phis, without gradients."""
+        return _population_losses(self.config, self.space, self.weights, self.aggregate, self.params, self.keys, self.norm, phis)
+
+    def gradients(self, phis):
+        """(gradient, aux) of each row of phis."""
+        return _population_evaluate(self.config, self.space, self.weights, self.aggregate, self.mode, self.params, self.keys, self.norm, phis)
 
 
-def make_objective(config: Config, params: Params, space: TuningSpace, keys: jax.Array, weights: Weights, norm: Normalisers, mode: str = "forward") -> Objective:
+def make_objective(config: Config, params: Params, space: TuningSpace, keys: jax.Array, weights: Weights, norm: Normalisers,
+                   mode: str = "forward", aggregate: Aggregate = MEAN) -> Objective:
     """φ ↦ (gradient, aux) with the gradient by reverse (checkpointed) or forward mode; jitted."""
     if mode not in GRADIENT_MODES:
         raise ValueError(f"gradient mode {mode!r} is not one of {list(GRADIENT_MODES)}")
-    return Objective(config, space, Weights(*weights), mode, params, keys, norm)
+    return Objective(config, space, Weights(*weights), aggregate, mode, params, keys, norm)

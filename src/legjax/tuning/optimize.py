@@ -5,11 +5,14 @@
   cosine schedule decays over that stage.
 - `optax.clip_by_global_norm` against exploding gradients, `optax.apply_if_finite` to skip
   non-finite ones.
-- Step rejection: if a step makes more training rollouts diverge than the last accepted step did
+- A multi-start population around Table 2 (`legjax.tuning.population`, `starts` > 1) picks the
+  point the descent starts from.
+- Step rejection: if a step makes a training rollout diverge that the last accepted point kept
   (or makes the loss non-finite), the gains go back to the last accepted ones and later steps are
-  halved. A diverged rollout's loss is finite (the state freezes) but its gradient is meaningless.
+  halved. Diverged rollouts are left out of the loss (their frozen state gives a finite loss with
+  a meaningless gradient), so rejection is what keeps divergence from being free.
 - Early stopping on the full horizon when the loss has not improved by 0.1 % for `patience` steps;
-  the result is the best full-horizon point seen.
+  the result is the best full-horizon point seen (fewest diverged rollouts, then lowest loss).
 Deterministic for given options: the training keys come from the seed, nothing else is random.
 """
 
@@ -24,9 +27,22 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from legjax.config import Config, Params
+from legjax.config import LADRC_SCHEMES, Config, Params
 from legjax.run import configure
-from legjax.tuning.objective import GRADIENT_MODES, Normalisers, PlantBatch, Weights, batch_metrics, batch_metrics_jit, loss_from_metrics, make_objective, normalisers_of
+from legjax.tuning.objective import (
+    GRADIENT_MODES,
+    Aggregate,
+    Normalisers,
+    PlantBatch,
+    Weights,
+    aggregate_losses,
+    batch_metrics,
+    batch_metrics_jit,
+    loss_from_metrics,
+    make_objective,
+    normalisers_of,
+)
+from legjax.tuning.population import population_search, sample_starts, typical_normalisers
 from legjax.tuning.space import TuningSpace, check_start_inside, make_space
 
 
@@ -56,6 +72,16 @@ class TuneOptions:
     weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
     mismatch: float = 0.0  # each training rollout's true plant p scaled by U(1 − m, 1 + m)
     checkpoint_every: int = 10
+    order: int | None = None  # LESO order N of the LADRC schemes (None: Table 2's)
+    aggregate: str = "mean"  # or "cvar:α"
+    starts: int = 1  # population size of the multi-start search (1: start from Table 2 alone)
+    keep: int = 4  # population members refined by gradient
+    spread: float = 1.0  # decades around Table 2 for the log-space gains
+    population_steps: int = 20  # Adam steps for the refined members
+    delay_mismatch: float = 0.0  # each training rollout's true sensor delay D·U(1 − δ, 1 + δ); the predictor keeps D
+    force_sensor: str = "ideal"  # Config.force_sensor of training and held-out rollouts
+    force_bandwidth: float | None = None  # ω_f of the lowpass force sensor (None: 200 rad/s)
+    conditions: bool = True  # evaluate the result under the held-out conditions (tuning.report.conditions)
 
     def check(self) -> None:
         """ValueError for an option out of range, before anything is compiled."""
@@ -64,9 +90,16 @@ class TuneOptions:
             if isinstance(value, bool) or not isinstance(value, int) or value < 1 or (upper and value > upper):
                 raise ValueError(f"{name}={value!r} must be an integer in 1..{upper or '∞'}")
 
-        if isinstance(self.mismatch, bool) or not isinstance(self.mismatch, (int, float)) or not 0.0 <= self.mismatch <= 0.2:
-            # Larger factors can make the reduced inertia M_L of a perturbed leg vanish (issue 11).
-            raise ValueError(f"mismatch={self.mismatch!r} must be in [0, 0.2]")
+        from legjax.plant import default_plant
+        from legjax.studies.montecarlo import check_mismatch
+
+        check_mismatch(self.mismatch, default_plant().p)  # larger factors can make a leg's M_L vanish
+        d = self.delay_mismatch
+        if isinstance(d, bool) or not isinstance(d, (int, float)) or not 0.0 <= d < 1.0:
+            raise ValueError(f"delay_mismatch={d!r} must be in [0, 1)")
+        if d and self.nominal_delay == 0.0:
+            hint = "give --delay" if self.scheme in LADRC_SCHEMES else "only ladrc, ladrc4 and sp have a sensor delay"
+            raise ValueError(f"delay_mismatch={d!r} needs a sensor delay; scheme {self.scheme!r} runs with none ({hint})")
         positive_int("batch", self.batch, 500)
         positive_int("test", self.test, 500)
         positive_int("steps", self.steps)
@@ -86,6 +119,24 @@ class TuneOptions:
             raise ValueError(f"mode={self.mode!r} is not one of {list(GRADIENT_MODES)}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed < 2**20:
             raise ValueError(f"seed={self.seed!r} must be an integer in [0, 2**20)")
+        if self.order is not None:
+            if self.scheme not in LADRC_SCHEMES:
+                raise ValueError(f"order={self.order!r} applies only to the LADRC schemes {list(LADRC_SCHEMES)}")
+            positive_int("order", self.order, 8)
+        Aggregate.parse(self.aggregate)
+        positive_int("starts", self.starts, 4096)
+        positive_int("keep", self.keep, 4096)  # at most `starts` are refined
+        if isinstance(self.population_steps, bool) or not isinstance(self.population_steps, int) or self.population_steps < 0:
+            raise ValueError(f"population_steps={self.population_steps!r} must be an integer ≥ 0")
+        if not (isinstance(self.spread, (int, float)) and math.isfinite(self.spread) and 0 < self.spread <= 3):
+            raise ValueError(f"spread={self.spread!r} must be a number of decades in (0, 3]")
+
+    @classmethod
+    def recommended(cls, scheme: str, **overrides) -> "TuneOptions":
+        """The command line's defaults: these options with the scheme's RECOMMENDED values, then
+        `overrides` (None values count as not given)."""
+        values = {**RECOMMENDED.get(scheme, {}), **{k: v for k, v in overrides.items() if v is not None}}
+        return cls(scheme, **values)
 
     @property
     def train_seeds(self) -> list[int]:
@@ -97,14 +148,35 @@ class TuneOptions:
         """Held out: never used in training (disjoint from every run's training range 0..499)."""
         return [1000 * self.seed + 500 + i for i in range(self.test)]
 
+    @property
+    def nominal_delay(self) -> float:
+        """The sensor delay D^s the predictor assumes (s): --delay, or the scheme's default."""
+        return float(self.delay) if self.delay is not None else (2.0 if self.scheme in ("ladrc4", "sp") else 0.0)
+
     def setup(self, T: float) -> tuple[Config, Params]:
+        extra = {} if self.order is None else {"order": self.order}
+        if self.delay_mismatch:  # the delay lines must hold the longest true delay
+            extra["max_delay"] = self.nominal_delay * (1.0 + self.delay_mismatch)
         return configure(
             self.scheme, disturbance=self.disturbance, T=T, dt=self.dt, delay=self.delay,
-            saturation=self.saturation, predictor=self.predictor,
+            saturation=self.saturation, predictor=self.predictor, force_sensor=self.force_sensor,
+            force_bandwidth=self.force_bandwidth, **extra,
         )  # fmt: skip
 
     def space(self) -> TuningSpace:
-        return make_space(self.scheme, list(self.tune) if self.tune is not None else None, {n: (lo, hi) for n, lo, hi in self.bounds})
+        names = list(self.tune) if self.tune is not None else None
+        return make_space(self.scheme, names, {n: (lo, hi) for n, lo, hi in self.bounds}, order=self.order)
+
+
+# What `python -m legjax.tune` uses unless told otherwise, per scheme (docs/tuning.md, "Defaults").
+# Every scheme searches from a population. For sp, the main job, the measurements of issue 11 chose
+# the rest: the predictor's output weight k_pv takes the sensor's lag out of the loop, which leaves
+# the second-order plant that Table 2's N = 2 LESO models; training with the model predictor on
+# ±20 % mismatched plants (8 rollouts) and the 200 rad/s force sensor makes the gains hold there.
+RECOMMENDED: dict[str, dict] = {
+    "mpc": {"starts": 64}, "smc": {"starts": 64}, "ladrc": {"starts": 64}, "ladrc4": {"starts": 64},
+    "sp": {"starts": 64, "order": 2, "predictor": "model", "mismatch": 0.2, "batch": 8, "force_sensor": "lowpass"},
+}  # fmt: skip
 
 
 def keys_of(seeds: list[int]) -> jax.Array:
@@ -115,11 +187,13 @@ def train_batch(options: TuneOptions, params: Params):
     """The training rollouts: PRNG keys of the training seeds, and with --mismatch a true plant per
     rollout (legjax.studies' draw: a study and the tuner perturb a key's plant alike)."""
     keys = keys_of(options.train_seeds)
-    if options.mismatch == 0.0:
+    if options.mismatch == 0.0 and options.delay_mismatch == 0.0:
         return keys
-    from legjax.studies.montecarlo import perturbed_plants
+    from legjax.studies.montecarlo import perturbed_delays, perturbed_plants
 
-    return PlantBatch(keys, perturbed_plants(keys, params.plant.p, options.mismatch))
+    p = perturbed_plants(keys, params.plant.p, options.mismatch)
+    delays = perturbed_delays(keys, options.nominal_delay, options.delay_mismatch) if options.delay_mismatch else None
+    return PlantBatch(keys, p, delays)
 
 
 def make_schedule(options: TuneOptions, decay_steps: int) -> optax.Schedule:
@@ -151,6 +225,10 @@ class TrainState:
     since_best: int
     stopped_early: bool
     history: list[dict]
+    population: dict | None = None  # the multi-start search's record (legjax.tuning.population)
+    normaliser_phi: list | None = None  # the point whose ISEs normalise the loss, when Table 2 diverges
+    accepted_mask: list | None = None  # which training rollouts diverged at the last accepted point
+    best_diverged: int = 1 << 30  # diverged rollouts at the best point
 
     def to_json(self) -> dict:
         out = dataclasses.asdict(self)
@@ -161,7 +239,7 @@ class TrainState:
     @classmethod
     def from_json(cls, data: dict) -> "TrainState":
         fields = {f.name for f in dataclasses.fields(cls)}
-        values = {k: data[k] for k in fields}
+        values = {k: data[k] for k in fields if k in data}
         for name in ("phi", "accepted_phi", "best_phi"):
             values[name] = np.asarray(values[name], dtype=np.float64)
         return cls(**values)
@@ -175,6 +253,8 @@ class Tuner:
         self.options = options
         self.space = options.space()
         self.config, self.params = options.setup(options.T)
+        self.notes: list[str] = []  # what the tuner decided for the user (printed by the command)
+        self._bound_sampled_force_loop()
         check_start_inside(self.space, self.params.gains)
         self._optimizers = {}
         self.train_keys = train_batch(options, self.params)
@@ -182,6 +262,37 @@ class Tuner:
         self.norms: dict[int, Normalisers] = {}
         self.baseline_metrics: dict[int, dict] = {}  # Table 2 on each stage's training batch
         self.weights = Weights(*options.weights)
+        self.normaliser_phi: np.ndarray | None = None  # set when Table 2 diverges and the population chose the start
+
+    def _bound_sampled_force_loop(self) -> None:
+        """With a sampled force sensor the force loop is the recurrence m⁺ = a·m + (1 − a)·f,
+        f = c − K_f·m, stable only for K_f < (1 + a)/(1 − a) (docs/model.md, 'Force sensing'). K_f's
+        upper bound becomes 90 % of that limit unless the user bounds K_f, and the start's K_f
+        (Table 2's 140, unstable there) moves into the bounds, so that the search does not start
+        from a loop unstable by construction. An untuned K_f above the limit is refused."""
+        if self.config.force_sensor == "ideal" or not hasattr(self.params.gains, "Kf"):
+            return
+        a = math.exp(-float(self.params.force_bandwidth) * self.config.dt) if self.config.force_sensor == "lowpass" else 0.0
+        limit = (1.0 + a) / (1.0 - a)
+        gains = self.params.gains  # SMCGains and LADRCSMCGains both hold Kf
+        start = float(gains.Kf)
+        kf = next((t for t in self.space.tunables if t.label == "Kf"), None)
+        if kf is None:
+            if start >= limit:
+                raise ValueError(f"K_f = {start:.4g} is not tuned (--tune) and the {self.config.force_sensor} force sensor's loop is "
+                                 f"unstable for K_f ≥ {limit:.4g}; tune Kf as well")  # fmt: skip
+            return
+        user_bound = any(n == "Kf" for n, _, _ in self.options.bounds)
+        upper = kf.upper if user_bound else min(kf.upper, 0.9 * limit)
+        self.space = dataclasses.replace(self.space, tunables=tuple(dataclasses.replace(t, upper=upper) if t is kf else t for t in self.space.tunables))
+        text = f"the {self.config.force_sensor} force sensor's loop is stable for K_f < {limit:.4g} ((1 + a)/(1 − a)); K_f is bounded by {upper:.4g}"
+        moved = min(max(start, kf.lower), upper)
+        if moved != start:
+            text += f" and the start's K_f = {start:.4g} moves to {moved:.4g}"
+            self.params = self.params._replace(gains=gains._replace(Kf=jnp.asarray(moved)))
+        if upper >= limit:
+            text += " (the given bound reaches past the limit)"
+        self.notes.append(text)
 
     def stage(self, step: int) -> int:
         return 0 if step < self.options.short_steps else 1
@@ -203,20 +314,69 @@ class Tuner:
 
     def objective(self, stage: int):
         if stage not in self._objectives:
-            config, params = self.options.setup(self.horizon(stage))
-            self.baseline_metrics[stage] = batch_metrics_jit(config, params, self.train_keys)
-            self.norms[stage] = normalisers_of(self.baseline_metrics[stage])
-            self._objectives[stage] = make_objective(config, params, self.space, self.train_keys, self.weights, self.norms[stage], self.options.mode)
+            config, params = self._setup(stage)
+            # The normalisers are the start's ISEs: Table 2 (after any bound the tuner set), or the
+            # population's chosen point when Table 2 diverges on the training batch.
+            self.baseline(stage)
+            reference = params
+            if self.normaliser_phi is not None and self._start_diverges(stage):
+                reference = params._replace(gains=self.space.decode(jnp.asarray(self.normaliser_phi), params.gains))
+            metrics = self.baseline_metrics[stage] if reference is params else batch_metrics_jit(config, reference, self.train_keys)
+            self.norms[stage] = normalisers_of(metrics)
+            self._objectives[stage] = make_objective(config, params, self.space, self.train_keys, self.weights, self.norms[stage],
+                                                     self.options.mode, Aggregate.parse(self.options.aggregate))  # fmt: skip
         return self._objectives[stage]
+
+    def _setup(self, stage: int) -> tuple[Config, Params]:
+        config, params = self.options.setup(self.horizon(stage))
+        return config, params._replace(gains=self.params.gains)  # the start, after any bound the tuner set
+
+    def baseline(self, stage: int) -> dict:
+        """The start's metrics on the stage's training batch (computed once)."""
+        if stage not in self.baseline_metrics:
+            config, params = self._setup(stage)
+            self.baseline_metrics[stage] = batch_metrics_jit(config, params, self.train_keys)
+        return self.baseline_metrics[stage]
 
     def baseline_loss(self) -> float:
         """The Table 2 gains' loss on the full-horizon training batch (the reference for the result)."""
         self.objective(1)  # evaluates the full-horizon baseline once, for the normalisers
-        return float(jnp.mean(loss_from_metrics(self.baseline_metrics[1], self.weights, self.norms[1])))
+        m = self.baseline_metrics[1]
+        return float(aggregate_losses(loss_from_metrics(m, self.weights, self.norms[1]), m["diverged"], Aggregate.parse(self.options.aggregate)))
 
-    def initial(self) -> tuple[TrainState, Any]:
+    def initial(self, say: Callable[[str], None] | None = None) -> tuple[TrainState, Any]:
+        """The state before the first step: at Table 2, or (with starts > 1) at the best point of the
+        multi-start search on the first stage's loss."""
         phi = np.asarray(self.space.encode(self.params.gains))
-        state = TrainState(0, phi, phi, 0, 1.0, phi, math.inf, -1, 0, False, [])
+        record = None
+        o = self.options
+        first = self.stage(0)
+        # Rollouts that diverge under Table 2 are left out of its normalisers; if all do, there are none.
+        table2_diverges = self._start_diverges(first)
+        if o.starts == 1 and table2_diverges:
+            raise ValueError(f"the starting gains diverge on every one of the {o.batch} training rollouts, so they can neither "
+                             "start the descent nor normalise its loss; search around them with --starts (e.g. 64)")  # fmt: skip
+        if o.starts > 1:
+            objective = self.objective(first)
+            phis = sample_starts(self.space, phi, o.starts, o.spread, o.seed)
+            aux = objective.losses(jnp.asarray(phis))
+            if table2_diverges:
+                norm = typical_normalisers(aux)
+                if norm is None:
+                    raise ValueError(f"every one of the {o.starts} starting points diverges on the training batch; narrow --spread or check the options")
+                self.notes.append("the starting (Table 2) gains diverge on the training batch: the loss is normalised by the ISEs of "
+                                  "the population's median member, then by those of the point the search chose")  # fmt: skip
+                if say:
+                    say(f"legjax.tune: {self.notes[-1]}")
+                objective = objective._replace(norm=norm)
+                aux = None
+            phi, record = population_search(objective, self.space, phis, keep=o.keep, steps=o.population_steps, lr=o.lr, clip=o.clip,
+                                            spread=o.spread, progress=say, aux=aux)  # fmt: skip
+            if table2_diverges:
+                self.normaliser_phi = phi
+                self._objectives.clear()
+        normaliser_phi = None if self.normaliser_phi is None else np.asarray(self.normaliser_phi).tolist()
+        state = TrainState(0, phi, phi, 0, 1.0, phi, math.inf, -1, 0, False, [], record, normaliser_phi)
         return state, self.opt_template(0)
 
     def opt_template(self, step: int):
@@ -226,22 +386,45 @@ class Tuner:
     def done(self, state: TrainState) -> bool:
         return state.stopped_early or state.step >= self.options.steps
 
+    def _start_diverges(self, stage: int) -> bool:
+        return bool(np.all(np.asarray(self.baseline(stage)["diverged"])))
+
+    def restore(self, state: TrainState) -> None:
+        """Take over what the state fixed for the loss (a resumed run's normalising point)."""
+        if state.normaliser_phi is not None and self.normaliser_phi is None:
+            self.normaliser_phi = np.asarray(state.normaliser_phi, dtype=np.float64)
+            self._objectives.clear()
+            self.notes.append("the starting gains diverge on every training rollout: the loss is normalised by the ISEs of a "
+                              "point of the search (restored from the checkpoint)")  # fmt: skip
+
     def step(self, state: TrainState, opt_state) -> tuple[TrainState, Any, dict]:
         """One optimiser step; returns the new state and the history row of the evaluated point."""
         t0 = time.perf_counter()
+        self.restore(state)
         stage = self.stage(state.step)
         first, length = self.stage_steps(stage)
         phi = jnp.asarray(state.phi)
         if state.step == first:
             opt_state = self.optimizer(stage).init(phi)
             state.scale = 1.0
+            if self.normaliser_phi is None and self._start_diverges(stage):
+                # The start diverges on every rollout of this stage: its ISEs normalise nothing, the
+                # point the descent has reached does instead (kept in the state, so a resume agrees).
+                self.normaliser_phi = np.asarray(state.phi)
+                state.normaliser_phi = self.normaliser_phi.tolist()
+                self._objectives.pop(stage, None)
+                self.notes.append(f"the starting gains diverge on every training rollout at T = {self.horizon(stage):g} s: "
+                                  f"the loss is normalised by the ISEs of the point step {state.step} starts from")  # fmt: skip
         grad, aux = self.objective(stage)(phi)
         loss = float(aux["loss"])
-        diverged = int(aux["diverged"])
+        mask = np.asarray(aux["diverged_mask"], dtype=bool)
+        diverged = int(mask.sum())
         finite = math.isfinite(loss) and bool(jnp.all(jnp.isfinite(grad)))
         if state.step == first:
-            state.accepted_diverged = diverged  # the reference count at the start of a stage
-        rejected = (not math.isfinite(loss)) or diverged > state.accepted_diverged
+            state.accepted_mask = mask.tolist()  # the reference at the start of a stage
+        # A diverged rollout is out of the loss, so a step may not make any rollout diverge that
+        # the last accepted point kept (comparing counts would let it swap which one diverges).
+        rejected = (not math.isfinite(loss)) or bool(np.any(mask & ~np.asarray(state.accepted_mask, dtype=bool)))
         row = {
             "step": state.step, "T": self.horizon(stage), "loss": loss,
             "ise_theta1": float(aux["ise_theta1"]), "ise_f": float(aux["ise_f"]),
@@ -255,10 +438,11 @@ class Tuner:
             state.phi = state.accepted_phi
             state.scale *= 0.5
         else:
-            state.accepted_phi, state.accepted_diverged = state.phi, diverged
-            if stage == 1:  # the result is the best point on the full horizon
-                if loss < state.best_loss * (1 - 1e-3):
+            state.accepted_phi, state.accepted_diverged, state.accepted_mask = state.phi, diverged, mask.tolist()
+            if stage == 1:  # the result is the best point on the full horizon: fewest diverged, then lowest loss
+                if diverged < state.best_diverged or (diverged == state.best_diverged and loss < state.best_loss * (1 - 1e-3)):
                     state.best_loss, state.best_phi, state.best_step, state.since_best = loss, state.phi, state.step, 0
+                    state.best_diverged = diverged
                 else:
                     state.since_best += 1
                     state.stopped_early = state.since_best >= self.options.patience
@@ -286,7 +470,7 @@ def gradient_problem(scheme: str, T: float, batch: int, tune: tuple[str, ...] | 
 
     def loss(phi, checkpoint=None):
         m = batch_metrics(config, params._replace(gains=space.decode(phi, params.gains)), keys, checkpoint)
-        return jnp.mean(loss_from_metrics(m, Weights(), norm))
+        return aggregate_losses(loss_from_metrics(m, Weights(), norm), m["diverged"])
 
     def objective(mode: str):  # jitted over φ alone, so that .lower(φ).compile() gives φ ↦ (gradient, aux)
         evaluate = make_objective(config, params, space, keys, Weights(), norm, mode)

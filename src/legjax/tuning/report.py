@@ -18,13 +18,19 @@ TABLE_METRICS = (
 def held_out(tuner, tuned_gains) -> dict:
     """Metrics of baseline (Table 2) and tuned gains over the held-out seeds.
 
-    The held-out loss is normalised by the held-out baseline's mean ISEs, so the baseline's loss is
-    w_θ + w_f + w_τ·P_τ⁰ and a ratio below 0.5 means the tuned gains halve it.
+    The baseline is the descent's start: Table 2 at the tuner's LESO order, after any bound the
+    tuner set. The held-out loss is normalised by the held-out baseline's mean ISEs, so the
+    baseline's loss is w_θ + w_f + w_τ·P_τ⁰ and a ratio below 0.5 means the tuned gains halve it;
+    when the baseline diverges, by those of the point the population search chose, as in training.
     """
     keys = jnp.stack([jax.random.PRNGKey(s) for s in tuner.options.test_seeds])
     config, params = tuner.config, tuner.params
     metrics = {"baseline": batch_metrics_jit(config, params, keys), "tuned": batch_metrics_jit(config, params._replace(gains=tuned_gains), keys)}
     norm = normalisers_of(metrics["baseline"])
+    if tuner.normaliser_phi is not None and bool(np.all(np.asarray(metrics["baseline"]["diverged"]))):
+        # the start diverges on every seed: the loss is scaled as in training
+        chosen = params._replace(gains=tuner.space.decode(jnp.asarray(tuner.normaliser_phi), params.gains))
+        norm = normalisers_of(batch_metrics_jit(config, chosen, keys))
     out = {}
     for name, m in metrics.items():
         m = {k: np.asarray(v) for k, v in m.items()}
@@ -33,21 +39,110 @@ def held_out(tuner, tuned_gains) -> dict:
     return out
 
 
+MISMATCH_DRAWS = 64  # plants per mismatch condition of the held-out table
+MISMATCH = 0.2
+DELAY_MISMATCH = 0.1
+
+
+def conditions(options) -> list[dict]:
+    """The held-out conditions beyond the one trained on: both Smith predictors (sp), ±20 %
+    plant mismatch (model predictor for sp) and the other force sensor. Each is a dict of
+    `TuneOptions` fields to replace plus a label."""
+    other_sensor = "ideal" if options.force_sensor != "ideal" else "lowpass"
+    predictors = ("oracle", "model") if options.scheme == "sp" else (options.predictor,)
+    out = [{"label": f"{p} predictor" if options.scheme == "sp" else "nominal plant", "predictor": p, "mismatch": 0.0,
+            "force_sensor": options.force_sensor} for p in predictors]  # fmt: skip
+    robust = "model" if options.scheme == "sp" else options.predictor
+    out.append({"label": f"±{MISMATCH:.0%} mismatch" + (", model predictor" if options.scheme == "sp" else ""),
+                "predictor": robust, "mismatch": MISMATCH, "force_sensor": options.force_sensor})  # fmt: skip
+    if options.nominal_delay > 0:  # the true sensor delay off the predictor's / the design's by up to ±10 %
+        out.append({"label": f"sensor delay ±{DELAY_MISMATCH:.0%}" + (", model predictor" if options.scheme == "sp" else ""),
+                    "predictor": robust, "mismatch": 0.0, "delay_mismatch": DELAY_MISMATCH, "force_sensor": options.force_sensor})  # fmt: skip
+    out.append({"label": f"{other_sensor} force sensor" + (f", {options.predictor} predictor" if options.scheme == "sp" else ""),
+                "predictor": options.predictor, "mismatch": 0.0, "force_sensor": other_sensor})  # fmt: skip
+    for c in out:
+        c["label"] += f" ({c['force_sensor']} force sensing)" if c["force_sensor"] == options.force_sensor and "force sensor" not in c["label"] else ""
+    return out
+
+
+def held_out_conditions(tuner, tuned_gains) -> list[dict]:
+    """Tuned gains against the paper's Table 2 (its order N and k_pv = 0, the paper's structure)
+    under each of `conditions`: mean and 95th percentile of ISE θ1, mean ISE f, saturated
+    fraction and diverged count. Nominal conditions use the held-out seeds; mismatch conditions
+    MISMATCH_DRAWS plants (or sensor delays) drawn from the keys of seeds 1000·seed + 500 + i, on
+    the plant's (delay's) own stream."""
+    import dataclasses
+
+    from legjax.config import default_params
+    from legjax.studies.montecarlo import perturbed_delays, perturbed_plants
+    from legjax.tuning.objective import PlantBatch
+
+    options = tuner.options
+    rows = []
+    for c in conditions(options):
+        o = dataclasses.replace(options, predictor=c["predictor"], force_sensor=c["force_sensor"], delay_mismatch=c.get("delay_mismatch", 0.0),
+                                force_bandwidth=options.force_bandwidth if c["force_sensor"] == "lowpass" else None)  # fmt: skip
+        config, params = o.setup(options.T)
+        paper = dataclasses.replace(o, order=None)
+        paper_config, paper_params = paper.setup(options.T)
+        paper_params = paper_params._replace(gains=default_params(paper_config).gains)
+        perturbed = c["mismatch"] or o.delay_mismatch
+        n = MISMATCH_DRAWS if perturbed else options.test
+        keys = jnp.stack([jax.random.PRNGKey(1000 * options.seed + 500 + i) for i in range(n)])
+        batch = keys
+        if perturbed:
+            delays = perturbed_delays(keys, o.nominal_delay, o.delay_mismatch) if o.delay_mismatch else None
+            batch = PlantBatch(keys, perturbed_plants(keys, params.plant.p, c["mismatch"]), delays)
+        row = {"condition": c["label"], "n": n}
+        for name, (cfg, prm) in (("table2", (paper_config, paper_params)), ("tuned", (config, params._replace(gains=tuned_gains)))):
+            m = {k: np.asarray(v) for k, v in batch_metrics_jit(cfg, prm, batch).items()}
+            ok = ~m["diverged"]
+            some = bool(np.any(ok))  # None (JSON null, an empty CSV cell) when every rollout diverged
+            row[f"{name}_ise_theta1_mean"] = float(np.mean(m["ise_theta1"][ok])) if some else None
+            row[f"{name}_ise_theta1_p95"] = float(np.percentile(m["ise_theta1"][ok], 95)) if some else None
+            row[f"{name}_ise_f_mean"] = float(np.mean(m["ise_f"][ok])) if some else None
+            row[f"{name}_saturated_pct"] = float(100 * np.mean(m["saturated_fraction"][ok])) if some else None
+            row[f"{name}_diverged"] = int(np.sum(m["diverged"]))
+        rows.append(row)
+    return rows
+
+
+def format_conditions(rows: list[dict]) -> str:
+    head = (f"{'condition':<60}{'n':>4} | {'ISE θ1 mean':>11}{'p95':>9}{'ISE f':>10}{'sat %':>7}{'div':>4} | "
+            f"{'Table 2 θ1':>11}{'div':>4}")  # fmt: skip
+    lines = ["held-out conditions: tuned | Table 2 (the paper's gains and structure); means over the rollouts that did not diverge", head]
+    def num(value, width: int, spec: str = ".4g") -> str:
+        return f"{'—':>{width}}" if value is None else f"{value:>{width}{spec}}"
+
+    for r in rows:
+        lines.append(f"{r['condition']:<60}{r['n']:>4} | {num(r['tuned_ise_theta1_mean'], 11)}{num(r['tuned_ise_theta1_p95'], 9)}"
+                     f"{num(r['tuned_ise_f_mean'], 10)}{num(r['tuned_saturated_pct'], 7, '.3f')}{r['tuned_diverged']:>4} | "
+                     f"{num(r['table2_ise_theta1_mean'], 11)}{r['table2_diverged']:>4}")  # fmt: skip
+    return "\n".join(lines)
+
+
 def table_rows(results: dict) -> list[dict]:
+    """Per metric: the baseline's and the tuned gains' means over the seeds that did not diverge
+    (as the training loss counts them; NaN if every seed diverged) and 'diverged', a count."""
+    def mean(m, metric):
+        ok = ~np.asarray(m["diverged"], dtype=bool)
+        return float(np.mean(np.asarray(m[metric])[ok])) if ok.any() else math.nan
+
     rows = []
     for metric in TABLE_METRICS:
         base, tuned = results["baseline"][metric], results["tuned"][metric]
         if metric == "diverged":
             b, t = float(np.sum(base)), float(np.sum(tuned))
         else:
-            b, t = float(np.mean(base)), float(np.mean(tuned))
+            b, t = mean(results["baseline"], metric), mean(results["tuned"], metric)
         ratio = t / b if b != 0 else (1.0 if t == 0 else math.inf)
         rows.append({"metric": metric, "baseline": b, "tuned": t, "ratio": ratio})
     return rows
 
 
 def format_table(rows: list[dict], n_seeds: int) -> str:
-    lines = [f"held-out evaluation over {n_seeds} seeds (mean; 'diverged' counts seeds)",
+    lines = [f"held-out evaluation over {n_seeds} seeds (mean over the seeds that did not diverge; 'diverged' counts them; "
+             "baseline: the starting gains)",
              f"{'metric':<20}{'baseline':>14}{'tuned':>14}{'ratio':>10}"]  # fmt: skip
     for r in rows:
         lines.append(f"{r['metric']:<20}{r['baseline']:>14.6g}{r['tuned']:>14.6g}{r['ratio']:>10.4g}")

@@ -29,19 +29,21 @@ _BOUNDS = {
     "k1": (0.05, 1e3), "k2": (0.05, 1e3),
     "Kp": (0.05, 1e3), "Kf": (0.1, 1e4), "Delta": (0.01, 50.0),
     "omega_o": (0.2, 300.0), "omega_c": (0.2, 300.0), "b0": (0.01, 1e4),
-    "z0": (-50.0, 50.0), "k_ff": (0.0, 1.0),
+    "z0": (-50.0, 50.0), "k_ff": (0.0, 1.0), "k_pv": (0.0, 1.0),
 }  # fmt: skip
-_LINEAR = ("z0", "k_ff")
+_LINEAR = ("z0", "k_ff", "k_pv")
 _FIELDS = {
     "mpc": ("k1", "k2"),
     "smc": ("Kp", "Kf", "Delta"),
     "ladrc": ("omega_o", "omega_c", "b0", "Kp", "Kf", "Delta", "k_ff", "z0"),
 }
-_FIELDS["ladrc4"] = _FIELDS["sp"] = _FIELDS["ladrc"]
-_ORDER = {"ladrc": 2, "ladrc4": 4, "sp": 4}  # the LESO order the tuner runs (Table 2's)
+_FIELDS["ladrc4"] = _FIELDS["ladrc"]
+_FIELDS["sp"] = _FIELDS["ladrc"] + ("k_pv",)  # the Smith predictor's output weight
+_ORDER = {"ladrc": 2, "ladrc4": 4, "sp": 4}  # Table 2's LESO orders, the default
 
 
-def _all_tunables(scheme: str) -> list[Tunable]:
+def _all_tunables(scheme: str, order: int | None = None) -> list[Tunable]:
+    order = _ORDER.get(scheme) if order is None else order
     out = []
     for field in _FIELDS[scheme]:
         lo, hi = _BOUNDS[field]
@@ -49,15 +51,15 @@ def _all_tunables(scheme: str) -> list[Tunable]:
         if field == "Kp":
             out += [Tunable(f"Kp{i + 1}", field, i, lo, hi, log) for i in range(2)]
         elif field == "z0":
-            out += [Tunable(f"z0_{i + 1}", field, i, lo, hi, log) for i in range(_ORDER[scheme] + 1)]
+            out += [Tunable(f"z0_{i + 1}", field, i, lo, hi, log) for i in range(order + 1)]
         else:
             out.append(Tunable(field, field, None, lo, hi, log))
     return out
 
 
-def available(scheme: str) -> list[str]:
+def available(scheme: str, order: int | None = None) -> list[str]:
     """Labels that `--tune` accepts for a scheme (field names such as Kp select every component)."""
-    return [t.label for t in _all_tunables(scheme)]
+    return [t.label for t in _all_tunables(scheme, order)]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,7 +84,8 @@ class TuningSpace:
         return self._phi_of([t.upper for t in self.tunables])
 
     def project(self, phi: jax.Array) -> jax.Array:
-        return jnp.clip(phi, self.lower(), self.upper())
+        """φ (n,) or a population (P, n) clipped onto the bounds."""
+        return jnp.clip(phi, jnp.broadcast_to(self.lower(), phi.shape), jnp.broadcast_to(self.upper(), phi.shape))
 
     def values(self, gains) -> jax.Array:
         """The tunable gains' values, in the order of `labels`."""
@@ -116,12 +119,14 @@ class TuningSpace:
         return {t.label: float(np.exp(phi[i]) if t.log else phi[i]) for i, t in enumerate(self.tunables)}
 
 
-def make_space(scheme: str, names: list[str] | None = None, bounds: dict[str, tuple[float, float]] | None = None) -> TuningSpace:
-    """The tuning space of `scheme`, restricted to `names` (labels or field names), with bounds overridden.
+def make_space(scheme: str, names: list[str] | None = None, bounds: dict[str, tuple[float, float]] | None = None,
+               order: int | None = None) -> TuningSpace:
+    """The tuning space of `scheme` (LESO order `order`, default Table 2's), restricted to `names`
+    (labels or field names), with bounds overridden.
 
     Raises ValueError for an unknown name or a bound that is not 0 < lower < upper.
     """
-    tunables = _all_tunables(scheme)
+    tunables = _all_tunables(scheme, order)
     allowed = [t.label for t in tunables] + sorted({t.field for t in tunables if t.index is not None})
     if names is not None:
         unknown = [n for n in names if n not in allowed]

@@ -1,0 +1,104 @@
+"""Multi-start search: a population of starting points around Table 2, scored and refined in one
+vmapped, jitted call per stage, so that the gradient descent starts in the best basin found.
+
+1. Draw `starts` points: the Table 2 point itself and `starts − 1` others. Each log-space gain is
+   Table 2's times 10^U(−spread, spread); the linear gains in [0, 1] (k_ff, k_pv) are uniform on
+   their bounds; ẑ(0) keeps Table 2's value (the descent tunes it); everything is projected onto
+   the bounds.
+2. Score them all with the loss of the first stage (no gradients). If the Table 2 start diverges
+   on the training batch its ISEs cannot normalise the loss; the members' median ISEs do instead.
+3. Refine the best `keep` with `steps` Adam steps each, all K as one vmapped forward-mode gradient.
+   A point whose rollouts diverge (or whose loss is not finite) scores +inf and is never chosen.
+4. Hand the best refined point to the tuner's stages.
+
+Deterministic: the draw comes from `numpy.random.default_rng((seed, 0x5EED))`.
+"""
+
+import math
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from legjax.tuning.objective import Normalisers
+from legjax.tuning.space import TuningSpace
+
+
+def sample_starts(space: TuningSpace, phi0: np.ndarray, n: int, spread: float, seed: int) -> np.ndarray:
+    """(n, d) starting points in φ space; row 0 is phi0 (the Table 2 point)."""
+    rng = np.random.default_rng((seed, 0x5EED))
+    phis = np.tile(np.asarray(phi0, dtype=np.float64), (n, 1))
+    for j, t in enumerate(space.tunables):
+        draw = rng.uniform(-1.0, 1.0, size=n - 1)  # one column per tunable, in order: --tune changes the draws
+        if t.log:
+            phis[1:, j] += spread * math.log(10.0) * draw
+        elif t.field != "z0":
+            phis[1:, j] = t.lower + (t.upper - t.lower) * 0.5 * (draw + 1.0)
+    return np.asarray(space.project(jnp.asarray(phis)))
+
+
+def _score(aux) -> np.ndarray:
+    loss = np.asarray(aux["loss"], dtype=np.float64)
+    return np.where(np.isfinite(loss) & (np.asarray(aux["diverged"]) == 0), loss, np.inf)
+
+
+def typical_normalisers(aux) -> Normalisers | None:
+    """The median, over the members none of whose rollouts diverged, of their mean ISEs: the loss's
+    scale when the Table 2 start itself diverges (None if every member diverges)."""
+    ok = (np.asarray(aux["diverged"]) == 0) & np.isfinite(np.asarray(aux["ise_theta1"])) & np.isfinite(np.asarray(aux["ise_f_smooth"]))
+    if not np.any(ok):
+        return None
+    floor = 1e-12
+    return Normalisers(jnp.asarray(max(float(np.median(np.asarray(aux["ise_theta1"])[ok])), floor)),
+                       jnp.asarray(max(float(np.median(np.asarray(aux["ise_f_smooth"])[ok])), floor)))  # fmt: skip
+
+
+def population_search(objective, space: TuningSpace, phis: np.ndarray, *, keep: int, steps: int, lr: float, clip: float,
+                      spread: float, progress: Callable[[str], None] | None = None, aux=None) -> tuple[np.ndarray, dict]:
+    """The best point of the multi-start search from the starting points `phis` (row 0 the Table
+    2 point) and its record (for run files and reports). `aux`: the members' scores if already
+    evaluated with this objective."""
+    say = progress or (lambda text: None)
+    starts = phis.shape[0]
+    scores = _score(objective.losses(jnp.asarray(phis)) if aux is None else aux)
+    if not np.any(np.isfinite(scores)):
+        raise ValueError(f"every one of the {starts} starting points diverges on the training batch; "
+                         "narrow --spread or check the options")  # fmt: skip
+    order = np.argsort(scores, kind="stable")[: min(keep, starts)]
+    order = order[np.isfinite(scores[order])]
+    say(f"legjax.tune: population of {starts}: losses {np.nanmin(scores):.4g} (best) … {np.median(scores[np.isfinite(scores)]):.4g} "
+        f"(median of the finite); refining the best {len(order)} for {steps} steps")  # fmt: skip
+    optimizer = optax.chain(optax.clip_by_global_norm(clip), optax.adam(optax.cosine_decay_schedule(lr, max(steps, 1), alpha=0.1)))
+    phi = jnp.asarray(phis[order])
+    opt_state = jax.vmap(optimizer.init)(phi)
+    update = jax.jit(jax.vmap(optimizer.update))
+    best_phi, best = phi, _score({"loss": np.full(len(order), np.inf), "diverged": np.zeros(len(order))})
+    for _ in range(steps):
+        grad, aux = objective.gradients(phi)
+        score = _score(aux)
+        improved = score < best
+        best_phi = jnp.where(improved[:, None], phi, best_phi)
+        best = np.where(improved, score, best)
+        ok = jnp.asarray(np.isfinite(score))[:, None] & jnp.all(jnp.isfinite(grad), axis=1, keepdims=True)
+        with jax.numpy_dtype_promotion("standard"):
+            updates, opt_state = update(jnp.where(ok, grad, 0.0), opt_state, phi)
+        phi = jnp.where(ok, space.project(phi + updates), best_phi)  # a diverging member goes back to its best point
+    final = _score(objective.losses(phi))
+    improved = final < best
+    best_phi = np.asarray(jnp.where(jnp.asarray(improved)[:, None], phi, best_phi))
+    best = np.where(improved, final, best)
+    winner = int(np.argmin(best))
+    def finite(values):
+        return [float(v) if np.isfinite(v) else None for v in values]  # None: diverged (JSON has no inf)
+
+    record = {
+        "starts": starts, "keep": len(order), "steps": steps, "spread": spread,
+        "start_losses": finite(scores), "kept": [int(i) for i in order],
+        "refined_losses": finite(best), "chosen": int(order[winner]),
+        "table2_loss": finite(scores[:1])[0], "chosen_loss": float(best[winner]),
+    }  # fmt: skip
+    say(f"legjax.tune: refined losses {', '.join(f'{v:.4g}' for v in best)}; continuing from start {order[winner]} "
+        f"(Table 2 scored {scores[0]:.4g})")  # fmt: skip
+    return best_phi[winner], record

@@ -1,0 +1,77 @@
+"""The sampled force sensors (Config.force_sensor): the stability bound of the force recurrence, the
+limits in which the sensors coincide, and the tuner's bound on K_f."""
+
+import math
+
+import jax
+import numpy as np
+import pytest
+
+import legjax
+from legjax.tuning import TuneOptions, Tuner
+
+
+def _smc(force_sensor: str, Kf: float, T: float = 2.0, **kwargs):
+    gains = legjax.gains_to_dict(legjax.table2_gains("smc")) | {"Kf": Kf}
+    return legjax.run("smc", disturbance="none", T=T, gains=gains, force_sensor=force_sensor, **kwargs)
+
+
+@pytest.mark.parametrize("force_sensor, bandwidth", [("delay", None), ("lowpass", 200.0)])
+def test_the_sampled_force_loop_is_stable_exactly_below_its_bound(force_sensor, bandwidth):
+    """m⁺ = a·m + (1 − a)·f with f = c − K_f·m (the SMC's force feedback, ∂f/∂m = −K_f) is stable iff
+    |a − (1 − a)·K_f| < 1, i.e. K_f < (1 + a)/(1 − a): 1 for the one-step delay, 10.03 at 200 rad/s."""
+    a = 0.0 if bandwidth is None else math.exp(-bandwidth * 1e-3)
+    bound = (1.0 + a) / (1.0 - a)
+    extra = {} if bandwidth is None else {"force_bandwidth": bandwidth}
+    below = _smc(force_sensor, 0.9 * bound, **extra)
+    above = _smc(force_sensor, 1.1 * bound, **extra)
+    ideal = _smc("ideal", 0.9 * bound)
+    assert not below.metrics["diverged"]
+    # Below the bound the sampled loop settles to the ideal loop's force; above it the error grows
+    # by |a − (1 − a)·K_f| > 1 per step until the state leaves the admissible set.
+    late = slice(1000, None)
+    e_below = np.abs(np.asarray(below.trajectory.f)[late] - np.asarray(ideal.trajectory.f)[late])
+    assert e_below.max() < 1.0  # N, against a 50 N reference
+    assert above.metrics["diverged"] or np.abs(np.asarray(above.trajectory.f)[late]).max() > 1e6
+
+
+def test_a_lowpass_of_unbounded_bandwidth_is_the_one_step_delay():
+    """a = exp(−ω_f·dt) → 0: the filter passes the last sample, exactly the 'delay' sensor."""
+    fast = _smc("lowpass", 0.5, force_bandwidth=1e6)
+    delay = _smc("delay", 0.5)
+    np.testing.assert_allclose(np.asarray(fast.trajectory.f), np.asarray(delay.trajectory.f), rtol=0, atol=1e-12)
+
+
+def test_without_force_feedback_the_force_sensor_changes_nothing():
+    """With K_f → 0 the command does not depend on the measured force, so every sensor gives the
+    ideal loop's trajectory (the sensor acts only through the feedback)."""
+    ideal = _smc("ideal", 1e-12)
+    for sensor in ("delay", "lowpass"):
+        other = _smc(sensor, 1e-12)
+        np.testing.assert_allclose(np.asarray(other.trajectory.theta), np.asarray(ideal.trajectory.theta), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(other.trajectory.f), np.asarray(ideal.trajectory.f), rtol=0, atol=1e-8)
+
+
+def test_force_sensor_options_are_checked():
+    with pytest.raises(ValueError, match="force_sensor='camera' is not one of"):
+        legjax.Config("smc", force_sensor="camera")
+    with pytest.raises(ValueError, match="force_bandwidth=100.0 applies only to force_sensor='lowpass'"):
+        legjax.configure("smc", force_bandwidth=100.0)
+    with pytest.raises(ValueError, match="force_bandwidth=-1.0 must be a positive"):
+        legjax.configure("smc", force_sensor="lowpass", force_bandwidth=-1.0)
+    config, params = legjax.configure("smc", force_sensor="lowpass")
+    with pytest.raises(ValueError, match="force_bandwidth=0.0 must be > 0"):
+        legjax.validate(config, params._replace(force_bandwidth=jax.numpy.asarray(0.0)))
+
+
+def test_the_tuner_bounds_Kf_below_the_sampled_loops_limit():
+    tuner = Tuner(TuneOptions("smc", force_sensor="lowpass", T=1.0, short_T=1.0, short_steps=0, steps=1, batch=1))
+    a = math.exp(-0.2)
+    limit = 0.9 * (1 + a) / (1 - a)
+    kf = next(t for t in tuner.space.tunables if t.label == "Kf")
+    assert kf.upper == pytest.approx(limit, rel=1e-12)
+    assert float(tuner.params.gains.Kf) == pytest.approx(limit, rel=1e-12)  # Table 2's 140 moved onto the bound
+    assert any("moves to 9.03" in note for note in tuner.notes)
+    # A bound the user gives is kept as given.
+    mine = Tuner(TuneOptions("smc", force_sensor="lowpass", bounds=(("Kf", 0.1, 200.0),), T=1.0, short_T=1.0, short_steps=0, steps=1, batch=1))
+    assert next(t for t in mine.space.tunables if t.label == "Kf").upper == 200.0 and float(mine.params.gains.Kf) == 140.0
