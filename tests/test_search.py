@@ -40,22 +40,6 @@ def test_starts_are_drawn_around_table2_inside_the_bounds():
             assert column.min() < 0.1 and column.max() > 0.9, t.label
 
 
-def test_the_population_hands_the_descent_its_best_member():
-    options = TuneOptions("smc", T=0.5, short_T=0.5, short_steps=0, steps=1, batch=2, starts=6, keep=2, population_steps=3)
-    tuner = Tuner(options)
-    state, _ = tuner.initial()
-    record = state.population
-    scores = np.asarray([np.inf if v is None else v for v in record["start_losses"]])
-    assert len(scores) == 6 and record["table2_loss"] == pytest.approx(2.0, rel=1e-12)
-    assert sorted(record["kept"]) == sorted(np.argsort(scores)[:2].tolist())
-    # The refined best can only improve on its start, and the chosen point is the best refined one.
-    assert record["chosen_loss"] <= min(scores) + 1e-15
-    assert record["chosen_loss"] == min(v for v in record["refined_losses"] if v is not None)
-    objective = tuner.objective(1)
-    _, aux = objective(jnp.asarray(state.phi))
-    assert float(aux["loss"]) == pytest.approx(record["chosen_loss"], rel=1e-9)
-
-
 def test_a_start_that_diverges_everywhere_is_refused_or_searched_around():
     # The one-step-late force sensor with Table 2's K_f = 140 (kept by the user's bound) diverges
     # at once: every training rollout, so Table 2 can normalise nothing.
@@ -64,11 +48,21 @@ def test_a_start_that_diverges_everywhere_is_refused_or_searched_around():
         Tuner(TuneOptions("smc", **base)).initial()
     tuner = Tuner(TuneOptions("smc", starts=32, keep=2, population_steps=2, spread=3.0, **base))
     state, _ = tuner.initial()
+    # The population's record: the kept members are the best-scored, the chosen point is the best
+    # refined one and no worse than the best start; Table 2 (row 0) diverges and scores None.
+    record = state.population
+    scores = np.asarray([np.inf if v is None else v for v in record["start_losses"]])
+    assert len(scores) == 32 and record["table2_loss"] is None and np.isfinite(scores).sum() >= 2
+    assert sorted(record["kept"]) == sorted(np.argsort(scores, kind="stable")[:2].tolist())
+    assert record["chosen_loss"] <= scores.min() + 1e-15
+    assert record["chosen_loss"] == min(v for v in record["refined_losses"] if v is not None)
+    np.testing.assert_array_equal(state.phi, state.normaliser_phi)
     assert tuner.normaliser_phi is not None and state.normaliser_phi == np.asarray(tuner.normaliser_phi).tolist()
     assert any("normalised by the ISEs of the population's median member" in n for n in tuner.notes)
     assert math.exp(state.phi[tuner.space.labels.index("Kf")]) < 1.0  # below the one-step delay's bound
     _, aux = tuner.objective(1)(jnp.asarray(state.phi))
-    assert int(aux["diverged"]) == 0 and math.isfinite(float(aux["loss"]))
+    # Normalised by its own ISEs, the chosen point scores w_θ + w_f + P_τ = 2 + P_τ.
+    assert int(aux["diverged"]) == 0 and float(aux["loss"]) == pytest.approx(2.0 + float(aux["torque_penalty"]), rel=1e-12)
     # A resumed run takes the normalising point over from the checkpoint, to the bit.
     resumed = Tuner(TuneOptions("smc", starts=32, keep=2, population_steps=2, spread=3.0, **base))
     resumed.restore(TrainState.from_json(json.loads(json.dumps(state.to_json()))))
