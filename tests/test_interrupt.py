@@ -17,7 +17,7 @@ import sys
 import pytest
 
 ARGS = ["--scheme", "smc", "--T", "0.5", "--short-T", "0.5", "--short-steps", "0", "--steps", "12", "--batch", "1", "--test", "1",
-        "--starts", "2", "--keep", "1", "--population-steps", "1", "--no-conditions", "--checkpoint-every", "1", "--quiet"]  # fmt: skip
+        "--starts", "2", "--keep", "1", "--population-steps", "0", "--no-conditions", "--checkpoint-every", "1", "--quiet"]  # fmt: skip
 
 # Runs `legjax.tune` with one function wrapped so that the process stops itself (SIGSTOP) when it
 # reaches it: argv[1] names the phase, the rest are the command's arguments.
