@@ -75,6 +75,18 @@ def save_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> None:
                     np.lib.format.write_array(fh, np.asanyarray(array), allow_pickle=False)
 
 
+def json_safe(obj):
+    """obj with every non-finite float as None (JSON has no inf or NaN, and gains files refuse
+    them): a diverged baseline's loss is +inf."""
+    if isinstance(obj, float):
+        return obj if np.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    return obj
+
+
 def write_json(path: str | os.PathLike, obj) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(obj, indent=2) + "\n")

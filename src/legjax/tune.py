@@ -167,18 +167,6 @@ def _git_commit() -> str | None:
     return sha.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
 
 
-def json_safe(obj):
-    """obj with every non-finite float as None (JSON has no inf or NaN, and gains files refuse
-    them): a diverged baseline's loss is +inf."""
-    if isinstance(obj, float):
-        return obj if np.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_safe(v) for v in obj]
-    return obj
-
-
 def _write_csv(path: Path, rows: list[dict]) -> None:
     from legjax.io import atomic_path
 
@@ -337,7 +325,7 @@ def _finish(tuner, state, out: Path, elapsed: float, quiet: bool) -> int:
     import jax.numpy as jnp
 
     from legjax.config import PAPER_NAMES, default_params, gains_to_dict
-    from legjax.io import write_json
+    from legjax.io import json_safe, write_json
     from legjax.rollout import rollout
     from legjax.tuning.report import (
         MISMATCH_DRAWS,

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from legjax.io import json_safe
 from legjax.tuning.objective import Normalisers
 from legjax.tuning.space import TuningSpace
 
@@ -90,14 +91,11 @@ def population_search(objective, space: TuningSpace, phis: np.ndarray, *, keep: 
     best_phi = np.asarray(jnp.where(jnp.asarray(improved)[:, None], phi, best_phi))
     best = np.where(improved, final, best)
     winner = int(np.argmin(best))
-    def finite(values):
-        return [float(v) if np.isfinite(v) else None for v in values]  # None: diverged (JSON has no inf)
-
     record = {
         "starts": starts, "keep": len(order), "steps": steps, "spread": spread,
-        "start_losses": finite(scores), "kept": [int(i) for i in order],
-        "refined_losses": finite(best), "chosen": int(order[winner]),
-        "table2_loss": finite(scores[:1])[0], "chosen_loss": float(best[winner]),
+        "start_losses": json_safe(scores.tolist()), "kept": [int(i) for i in order],
+        "refined_losses": json_safe(best.tolist()), "chosen": int(order[winner]),
+        "table2_loss": json_safe(float(scores[0])), "chosen_loss": float(best[winner]),
     }  # fmt: skip
     say(f"legjax.tune: refined losses {', '.join(f'{v:.4g}' for v in best)}; continuing from start {order[winner]} "
         f"(Table 2 scored {scores[0]:.4g})")  # fmt: skip
