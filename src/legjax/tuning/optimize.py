@@ -82,6 +82,11 @@ class TuneOptions:
     force_sensor: str = "ideal"  # Config.force_sensor of training and held-out rollouts
     force_bandwidth: float | None = None  # ω_f of the lowpass force sensor (None: 200 rad/s)
     conditions: bool = True  # evaluate the result under the held-out conditions (tuning.report.conditions)
+    search_seed: int | None = None  # seed of the multi-start draw (None: seed); the training rollouts keep seed's
+
+    @property
+    def population_seed(self) -> int:
+        return self.seed if self.search_seed is None else self.search_seed
 
     def check(self) -> None:
         """ValueError for an option out of range, before anything is compiled."""
@@ -117,8 +122,10 @@ class TuneOptions:
             raise ValueError(f"weights={list(self.weights)!r} must be three numbers ≥ 0, not all zero")
         if self.mode not in GRADIENT_MODES:
             raise ValueError(f"mode={self.mode!r} is not one of {list(GRADIENT_MODES)}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed < 2**20:
-            raise ValueError(f"seed={self.seed!r} must be an integer in [0, 2**20)")
+        for name in ("seed", "search_seed"):
+            value = getattr(self, name)
+            if (value is not None or name == "seed") and (isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < 2**20):
+                raise ValueError(f"{name}={value!r} must be an integer in [0, 2**20)")
         if self.order is not None:
             if self.scheme not in LADRC_SCHEMES:
                 raise ValueError(f"order={self.order!r} applies only to the LADRC schemes {list(LADRC_SCHEMES)}")
@@ -358,7 +365,7 @@ class Tuner:
                              "start the descent nor normalise its loss; search around them with --starts (e.g. 64)")  # fmt: skip
         if o.starts > 1:
             objective = self.objective(first)
-            phis = sample_starts(self.space, phi, o.starts, o.spread, o.seed)
+            phis = sample_starts(self.space, phi, o.starts, o.spread, o.population_seed)
             aux = objective.losses(jnp.asarray(phis))
             if table2_diverges:
                 norm = typical_normalisers(aux)
@@ -396,6 +403,16 @@ class Tuner:
             self._objectives.clear()
             self.notes.append("the starting gains diverge on every training rollout: the loss is normalised by the ISEs of a "
                               "point of the search (restored from the checkpoint)")  # fmt: skip
+
+    def normalise_by(self, phi, state: TrainState | None = None) -> None:
+        """Scale the loss by the ISEs of the point φ on every stage whose start diverges on all
+        training rollouts (where it does not, the start's ISEs stay the scale), instead of the
+        point the search chose; recorded in `state` for a resume. For runs that must share one
+        loss (tuning/compare_optimizers.py)."""
+        self.normaliser_phi = np.asarray(phi, dtype=np.float64)
+        if state is not None:
+            state.normaliser_phi = self.normaliser_phi.tolist()
+        self._objectives.clear()
 
     def step(self, state: TrainState, opt_state) -> tuple[TrainState, Any, dict]:
         """One optimiser step; returns the new state and the history row of the evaluated point."""

@@ -1,0 +1,279 @@
+"""Derivative-free search on the tuning loss, and one budget ledger for it and the gradient tuner.
+
+What a control engineer would otherwise use to tune the gains, measured on the same loss, bounds
+and training rollouts as `legjax.tuning.Tuner` (docs/tuning.md, "Is the gradient worth it?"):
+
+- random search: points drawn in the bounds, log-uniform for the log-space gains, uniform for
+  the linear ones (ẑ(0), k_ff, k_pv); the floor any method must beat;
+- CMA-ES (evosax, the `[compare]` extra): a Gaussian search distribution adapted from ranks,
+  with its mean at the tuner's start, its step σ₀ half a decade on each log-space gain (the
+  spread of the tuner's multi-start draw), or 0.2 of each range with the bounds mapped onto the
+  unit cube.
+
+Both evaluate a population of points per call, vmapped (`Objective.losses`), and rank points by
+(rollouts diverged, loss), the rule the gradient tuner ranks its best point by. A candidate
+outside the bounds is evaluated at its projection onto them, with the squared distance added.
+
+Budgets count rollouts and seconds. A loss of one point on B rollouts of horizon T costs
+B·T/T_full rollouts; a gradient costs `gradient_cost` times that (a measured ratio,
+`measure_gradient_cost`). Seconds are wall time of the search itself, once compiled.
+"""
+
+import contextlib
+import functools
+import math
+import time
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from legjax.tuning.space import TuningSpace
+
+DIVERGED_SCORE = 1e6  # a diverged rollout ranks a point below every point whose rollouts all stayed bounded
+
+
+class Budget(NamedTuple):
+    """Stop once both counts are spent: at least `rollouts` rollout-equivalents and `seconds` of wall time."""
+
+    rollouts: float
+    seconds: float = 0.0
+    max_iterations: int = 100_000
+
+    def spent(self, rollouts: float, seconds: float, iterations: int) -> bool:
+        return (rollouts >= self.rollouts and seconds >= self.seconds) or iterations >= self.max_iterations
+
+
+class Entry(NamedTuple):
+    """The search after one iteration: what it has spent and the point it would answer with."""
+
+    rollouts: float
+    seconds: float
+    phi: np.ndarray  # the answer: best point so far by (diverged, loss)
+    score: float  # its training score (`scores`)
+
+
+class Trace(NamedTuple):
+    method: str
+    seed: int
+    start_score: float
+    entries: list[Entry]
+
+    @property
+    def final(self) -> Entry:
+        return self.entries[-1]
+
+    def answer_at(self, rollouts: float = math.inf, seconds: float = math.inf) -> np.ndarray | None:
+        """The answer of the last iteration within both budgets (None if the first iteration exceeds them)."""
+        inside = [e for e in self.entries if e.rollouts <= rollouts * (1 + 1e-9) and e.seconds <= seconds]
+        return inside[-1].phi if inside else None
+
+
+def batch_size(keys) -> int:
+    """Rollouts per loss evaluation: PRNG keys (B, 2) or a PlantBatch."""
+    return int((keys.keys if hasattr(keys, "keys") and not isinstance(keys, jax.Array) else keys).shape[0])
+
+
+def rollout_cost(objective, T_full: float) -> float:
+    """Rollout-equivalents of one loss evaluation of one point: B · T / T_full."""
+    return batch_size(objective.keys) * objective.config.T / T_full
+
+
+def scores(aux) -> np.ndarray:
+    """One number per point that orders by (rollouts diverged, loss): the loss where no rollout
+    diverged, else DIVERGED_SCORE·(1 + diverged) plus the loss of the bounded ones, capped."""
+    loss = np.asarray(aux["loss"], dtype=np.float64)
+    diverged = np.asarray(aux["diverged"], dtype=np.float64)
+    bounded = np.where(np.isfinite(loss), np.minimum(loss, 0.1 * DIVERGED_SCORE), 0.1 * DIVERGED_SCORE)
+    return np.where((diverged == 0) & np.isfinite(loss), loss, DIVERGED_SCORE * (1.0 + diverged) + bounded)
+
+
+class Scaling(NamedTuple):
+    """The coordinates a derivative-free search moves in: x = (φ − offset)/scale, per tunable, and
+    the bounds in x. `unit_box`: the bounds mapped onto [0, 1]ⁿ. `around`: x = 0 at a point, one
+    unit a decade of each log-space gain, and one unit of each linear one (k_ff, k_pv, ẑ(0))."""
+
+    offset: np.ndarray
+    scale: np.ndarray
+    lower: np.ndarray  # bounds in x
+    upper: np.ndarray
+
+    @classmethod
+    def unit_box(cls, space: TuningSpace) -> "Scaling":
+        lo, hi = (np.asarray(b, dtype=np.float64) for b in (space.lower(), space.upper()))
+        return cls(lo, hi - lo, np.zeros_like(lo), np.ones_like(lo))
+
+    @classmethod
+    def around(cls, space: TuningSpace, phi0) -> "Scaling":
+        phi0 = np.asarray(phi0, dtype=np.float64)
+        scale = np.asarray([math.log(10.0) if t.log else 1.0 for t in space.tunables])
+        lo, hi = (np.asarray(b, dtype=np.float64) for b in (space.lower(), space.upper()))
+        return cls(phi0, scale, (lo - phi0) / scale, (hi - phi0) / scale)
+
+    def to_x(self, phi):
+        return (phi - self.offset) / self.scale
+
+    def to_phi(self, x):
+        return self.offset + x * self.scale
+
+    def clip(self, x):
+        return np.clip(x, self.lower, self.upper)
+
+
+def _evaluate(objective, phis: np.ndarray) -> np.ndarray:
+    return scores(objective.losses(jnp.asarray(phis)))
+
+
+def _search(method: str, objective, phi0, budget: Budget, T_full: float, seed: int, box: Scaling,
+            propose: Callable[[int], np.ndarray], learn: Callable[[np.ndarray, np.ndarray], None] | None,
+            progress: Callable[[str], None] | None) -> Trace:
+    """The loop both searches share: propose raw points x, score their projections onto the
+    bounds, tell the search the score plus the squared distance projected, keep the best."""
+    cost = rollout_cost(objective, T_full)
+    t0 = time.perf_counter()
+    best_phi = np.asarray(phi0, dtype=np.float64)
+    best = float(_evaluate(objective, best_phi[None])[0])
+    start = best
+    rollouts = cost
+    entries = [Entry(rollouts, time.perf_counter() - t0, best_phi, best)]
+    iteration = 0
+    while not budget.spent(rollouts, time.perf_counter() - t0, iteration):
+        x = propose(iteration)
+        inside = box.clip(x)
+        phis = box.to_phi(inside)
+        score = _evaluate(objective, phis)
+        rollouts += cost * len(phis)
+        if learn is not None:
+            learn(x, score + np.sum((x - inside) ** 2, axis=1))
+        i = int(np.argmin(score))
+        if score[i] < best:
+            best, best_phi = float(score[i]), phis[i]
+        iteration += 1
+        entries.append(Entry(rollouts, time.perf_counter() - t0, best_phi, best))
+        if progress and iteration % 10 == 0:
+            progress(f"{method} seed {seed}: iteration {iteration}, {rollouts:.0f} rollouts, {entries[-1].seconds:.0f} s, best {best:.4g}")
+    return Trace(method, seed, start, entries)
+
+
+def random_search(objective, phi0, budget: Budget, *, T_full: float, population: int = 16, seed: int = 0,
+                  progress: Callable[[str], None] | None = None) -> Trace:
+    """Points drawn uniformly in the unit box of the bounds (log-uniform for the log-space gains),
+    `population` per vmapped call; the answer is the best point so far (the start included)."""
+    rng = np.random.default_rng((seed, 0x4A4D))
+    n = len(objective.space.tunables)
+    box = Scaling.unit_box(objective.space)
+    return _search("random", objective, phi0, budget, T_full, seed, box, lambda _: rng.uniform(0.0, 1.0, (population, n)), None, progress)
+
+
+CMA_SCALINGS = {"around": 0.5, "box": 0.2}  # each scaling's default σ₀
+STD_MIN = 1e-8  # a converged CMA-ES would otherwise shrink σ into subnormal numbers, which slow the CPU down 10×
+
+
+def cma_es(objective, phi0, budget: Budget, *, T_full: float, population: int = 16, scaling: str = "around",
+           sigma: float | None = None, seed: int = 0, progress: Callable[[str], None] | None = None) -> Trace:
+    """CMA-ES (evosax) with its mean at phi0 and step σ₀ in the coordinates of `scaling`:
+    "around" (the default, σ₀ = 0.5: half a decade on each log-space gain, 0.5 on each linear
+    one, as the gradient tuner's multi-start draw spreads) or "box" (the bounds mapped onto the
+    unit cube, σ₀ = 0.2 of each range). The answer is the best point evaluated so far (the start
+    included)."""
+    if scaling not in CMA_SCALINGS:
+        raise ValueError(f"scaling {scaling!r} is not one of {list(CMA_SCALINGS)}")
+    sigma = CMA_SCALINGS[scaling] if sigma is None else sigma
+    try:
+        from evosax.algorithms import CMA_ES
+    except ImportError:
+        raise ValueError("CMA-ES needs evosax: pip install -e '.[compare]'") from None
+    box = Scaling.around(objective.space, phi0) if scaling == "around" else Scaling.unit_box(objective.space)
+    n = len(objective.space.tunables)
+    with _evosax_numerics():
+        es = _cma(CMA_ES, population, n)
+        params = es.default_params.replace(std_init=jnp.asarray(sigma), std_min=STD_MIN)
+        key = jax.random.PRNGKey(seed)
+        key, init = jax.random.split(key)
+        state = es.init(init, jnp.asarray(box.to_x(np.asarray(phi0))), params)
+    box_state = {"state": state, "key": key}
+
+    def propose(_):
+        with _evosax_numerics():
+            box_state["key"], ask = jax.random.split(box_state["key"])
+            x, box_state["state"] = es.ask(ask, box_state["state"], params)
+        return np.asarray(x, dtype=np.float64)
+
+    def learn(x, fitness):
+        with _evosax_numerics():
+            box_state["key"], tell = jax.random.split(box_state["key"])
+            box_state["state"], _ = es.tell(tell, jnp.asarray(x), jnp.asarray(fitness), box_state["state"], params)
+
+    return _search("cma-es" if scaling == "around" else "cma-es-box", objective, phi0, budget, T_full, seed, box, propose, learn, progress)
+
+
+@contextlib.contextmanager
+def _evosax_numerics():
+    """evosax mixes Python and int32 scalars with floats and broadcasts (μ + σ·z): it needs JAX's
+    standard promotion whatever the caller set (legjax's tests run with strict promotion)."""
+    with jax.numpy_dtype_promotion("standard"), jax.numpy_rank_promotion("allow"):
+        yield
+
+
+@functools.cache
+def _cma(cls, population: int, n: int):
+    """One evosax instance per shape: its ask and tell are compiled per instance (`self` is static)."""
+    return cls(population_size=population, solution=jnp.zeros(n))
+
+
+def gradient_search(tuner, gradient_cost: float, *, reference_phi=None, progress: Callable[[str], None] | None = None) -> Trace:
+    """The gradient tuner as `python -m legjax.tune` runs it (multi-start search, then its stages
+    until the step limit or patience), with its spending counted. Its answer after each step is
+    the best full-horizon point so far, or the current point before the full-horizon stage.
+
+    Rollouts: each loss of one point costs B·T/T_full, each gradient `gradient_cost` times that;
+    the evaluations the tuner makes of its start (and of its normalising point) count too.
+    `reference_phi`: the point whose ISEs scale the loss after the multi-start search, where
+    the start diverges (`Tuner.normalise_by`), instead of the point the search chose."""
+    o = tuner.options
+    B = batch_size(tuner.train_keys)
+    short, full = o.short_T / o.T, 1.0
+
+    def cost(stage: int) -> float:
+        return B * (short if stage == 0 and o.short_steps else full)
+
+    t0 = time.perf_counter()
+    state, opt_state = tuner.initial(progress)
+    if reference_phi is not None:
+        tuner.normalise_by(reference_phi, state)
+    first = tuner.stage(0)
+    rollouts = cost(first) * (1 + (tuner.normaliser_phi is not None))  # the start (and the normalising point)
+    if o.starts > 1:
+        record = state.population
+        rollouts += cost(first) * (record["starts"] + record["keep"] * (record["steps"] * gradient_cost + 1))
+    start_score = math.inf
+    entries = [Entry(rollouts, time.perf_counter() - t0, np.asarray(state.phi), math.inf)]
+    stages_seen = {first}
+    while not tuner.done(state):
+        stage = tuner.stage(state.step)
+        if stage not in stages_seen:  # a new stage evaluates the start (and the normalising point) on its horizon
+            stages_seen.add(stage)
+            rollouts += cost(stage) * (1 + (tuner.normaliser_phi is not None))
+        state, opt_state, row = tuner.step(state, opt_state)
+        rollouts += cost(stage) * gradient_cost
+        answered = state.best_step >= 0
+        phi = state.best_phi if answered else state.accepted_phi
+        entries.append(Entry(rollouts, time.perf_counter() - t0, np.asarray(phi), state.best_loss if answered else math.inf))
+        if progress and state.step % 10 == 0:
+            progress(f"gradient seed {o.population_seed}: step {state.step}, {rollouts:.0f} rollouts, {entries[-1].seconds:.0f} s, loss {row['loss']:.4g}")
+    return Trace("gradient", o.population_seed, start_score, entries)
+
+
+def measure_gradient_cost(objective, phi, repeats: int = 5) -> dict:
+    """Seconds of one loss and of one gradient of `objective` at phi (medians after compiling,
+    timed as `python -m legjax.bench` times), and their ratio: the rollout-equivalents of a
+    gradient per rollout of a loss."""
+    from legjax.bench.suite import median_time
+
+    phi = jnp.asarray(phi)
+    loss, gradient = (lambda: objective.losses(phi[None])["loss"]), (lambda: objective(phi)[0])
+    jax.block_until_ready((loss(), gradient()))  # compiles
+    loss_s, grad_s = median_time(loss, repeats), median_time(gradient, repeats)
+    return {"loss_s": loss_s, "gradient_s": grad_s, "ratio": grad_s / loss_s}

@@ -1,0 +1,121 @@
+"""The optimizer comparison (issue 12): each method improves on its start on a tiny problem, the
+budget ledger counts what was run, and the report reads each method off at the paired budget."""
+
+import importlib.util
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from legjax.tuning import TuneOptions, Tuner
+from legjax.tuning.derivative_free import (
+    DIVERGED_SCORE,
+    Budget,
+    Scaling,
+    cma_es,
+    gradient_search,
+    random_search,
+    rollout_cost,
+    scores,
+)
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    """smc on 1.5 s with two training rollouts: Table 2's K_f and Δ are far from the best here."""
+    options = TuneOptions("smc", T=1.5, short_T=1.5, short_steps=0, steps=4, batch=2, test=2, lr=0.2, patience=10)
+    tuner = Tuner(options)
+    return tuner, np.asarray(tuner.space.encode(tuner.params.gains))
+
+
+def test_each_method_improves_on_its_start(tiny):
+    tuner, phi0 = tiny
+    objective = tuner.objective(1)
+    start = float(scores(objective.losses(phi0[None]))[0])
+    np.testing.assert_allclose(start, tuner.baseline_loss(), rtol=1e-12)  # Table 2's loss, as the tuner scores it
+    budget = Budget(rollouts=60.0)
+    for search in (random_search, cma_es, lambda *a, **k: cma_es(*a, scaling="box", **k)):
+        trace = search(objective, phi0, budget, T_full=tuner.options.T, population=4, seed=1)
+        assert trace.start_score == pytest.approx(start, rel=1e-12)
+        assert trace.final.score < 0.9 * start, trace.method
+        # the answer is a point that was evaluated: its loss is the score the trace reports
+        np.testing.assert_allclose(scores(objective.losses(trace.final.phi[None]))[0], trace.final.score, rtol=1e-9)
+    trace = gradient_search(tuner, gradient_cost=3.0)
+    assert trace.final.score < 0.9 * start
+
+
+def test_the_ledger_counts_what_each_method_ran(tiny):
+    tuner, phi0 = tiny
+    objective = tuner.objective(1)
+    B = tuner.options.batch
+    assert rollout_cost(objective, tuner.options.T) == B
+    assert rollout_cost(objective, 3 * tuner.options.T) == pytest.approx(B / 3)
+    trace = random_search(objective, phi0, Budget(rollouts=50.0), T_full=tuner.options.T, population=4, seed=0)
+    iterations = len(trace.entries) - 1
+    assert trace.final.rollouts == B * (1 + 4 * iterations)  # the start, then 4 points an iteration
+    assert trace.entries[-2].rollouts < 50.0 <= trace.final.rollouts  # stops at the first iteration past the budget
+    assert all(a.score >= b.score for a, b in zip(trace.entries, trace.entries[1:]))  # best so far never worsens
+    assert trace.answer_at(rollouts=B) is trace.entries[0].phi and trace.answer_at(rollouts=B / 2) is None
+    # the gradient tuner without a population: the start's evaluation, then a gradient per step at 3 losses each
+    g = gradient_search(Tuner(tuner.options), gradient_cost=3.0)
+    assert len(g.entries) == 1 + tuner.options.steps
+    assert g.final.rollouts == pytest.approx(B * (1 + 3.0 * tuner.options.steps))
+    seconds = [e.seconds for e in g.entries]
+    assert seconds == sorted(seconds)
+    # both counts must be spent before a search stops
+    assert not Budget(10.0, 5.0).spent(11.0, 4.0, 3) and not Budget(10.0, 5.0).spent(9.0, 6.0, 3) and Budget(10.0, 5.0).spent(10.0, 5.0, 3)
+
+
+def test_scores_rank_by_diverged_rollouts_then_loss():
+    aux = {"loss": np.array([0.5, 3.0, 0.1, np.inf, 0.2]), "diverged": np.array([0, 0, 1, 2, 2])}
+    assert list(np.argsort(scores(aux))) == [0, 1, 2, 4, 3]
+    assert scores(aux)[2] > DIVERGED_SCORE > scores(aux)[1]
+
+
+def test_unit_box_maps_bounds_onto_the_unit_cube():
+    from legjax.tuning import make_space
+
+    space = make_space("sp", order=2)
+    box = Scaling.unit_box(space)
+    np.testing.assert_allclose(box.to_x(np.asarray(space.lower())), 0.0, atol=1e-15)
+    np.testing.assert_allclose(box.to_x(np.asarray(space.upper())), 1.0, atol=1e-15)
+    phi = np.asarray(space.encode(__import__("legjax").table2_gains("sp", 2)))
+    np.testing.assert_allclose(box.to_phi(box.to_x(phi)), phi, rtol=1e-14)
+
+
+def _compare_module():
+    path = Path(__file__).resolve().parent.parent / "tuning" / "compare_optimizers.py"
+    spec = importlib.util.spec_from_file_location("compare_optimizers", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _job(seed: int, gradient_end: tuple[float, float], others: dict) -> dict:
+    """A synthetic job: each method's entries (rollouts, seconds, answer) and its answers' held-out values."""
+    def method(entries, losses):
+        return {"entries": [{"rollouts": r, "seconds": s, "score": 1.0, "answer": a} for r, s, a in entries],
+                "answers": [{"loss": v, "ise_theta1": None if v is None else 2 * v, "diverged": 0 if v is not None else 16} for v in losses]}  # fmt: skip
+
+    r, s = gradient_end
+    methods = {"gradient": method([(10, 1, 0), (r, s, 1)], [1.0, 0.5])}
+    methods.update({name: method(*spec) for name, spec in others.items()})
+    return {"scheme": "smc", "seed": seed, "methods": methods, "gradient_cost": {"ratio": 3.0}, "test_seeds": [500, 501]}
+
+
+def test_the_table_reads_each_method_off_at_the_paired_budget():
+    compare = _compare_module()
+    # CMA-ES passes the gradient's rollouts (100) before its seconds (10); random search diverges until its end
+    cma = ([(10, 0.5, 0), (100, 4.0, 1), (300, 10.0, 2), (400, 13.0, 3)], [2.0, 0.8, 0.3, 0.2])
+    rnd = ([(10, 0.5, 0), (500, 12.0, 1)], [None, 0.9])
+    results = [_job(seed, (100, 10.0), {"cma-es": cma, "cma-es-box": cma, "random": rnd}) for seed in range(3)]
+    rows = {r["method"]: r for r in compare.table_rows(results)}
+    assert rows["gradient"]["loss_at_rollouts"] == rows["gradient"]["loss_at_end"] == 0.5
+    assert rows["cma-es"]["loss_at_rollouts"] == 0.8  # the answer after 100 rollouts
+    assert rows["cma-es"]["loss_at_seconds"] == 0.3  # after 10 s
+    assert rows["cma-es"]["loss_at_end"] == 0.2 and rows["cma-es"]["ise_theta1_at_end"] == 0.4
+    assert math.isnan(rows["random"]["loss_at_rollouts"]) and rows["random"]["loss_at_rollouts_none"] == 3
+    assert rows["random"]["loss_at_end"] == 0.9 and rows["random"]["rollouts_median"] == 500
+    text = compare.format_table(list(rows.values()), results)
+    assert f"| {compare.LABELS['cma-es']} | 400 | 13 | 0.8 (0.8–0.8) | 0.3 (0.3–0.3) | 0.2 (0.2–0.2) |" in text
