@@ -168,7 +168,7 @@ def random_search(objective, phi0, budget: Budget, *, T_full: float, population:
 
 
 CMA_SCALINGS = {"around": 0.5, "box": 0.2}  # each scaling's default σ₀
-STD_MIN = 1e-8  # a converged CMA-ES would otherwise shrink σ into subnormal numbers, which slow the CPU down 10×
+STD_MIN = 1e-8  # the smallest step σ: finer than 1e-8 of a decade (or of a linear gain) tells the loss nothing
 
 
 def cma_es(objective, phi0, budget: Budget, *, T_full: float, population: int = 16, scaling: str = "around",
