@@ -15,6 +15,9 @@ RUNS = {
     "ladrc_uniform": ("ladrc", "uniform"),
     "ladrc4_uniform": ("ladrc4", "uniform"),
     "sp_uniform": ("sp", "uniform"),
+    # Not in the paper: the receding-horizon MPC with its hand-set weights (C1 against a fair MPC).
+    "rhmpc_step": ("rhmpc", "step"),
+    "rhmpc_uniform": ("rhmpc", "uniform"),
 }
 LABELS = {
     "mpc_step": "MPC, step",
@@ -24,6 +27,8 @@ LABELS = {
     "ladrc_uniform": "LADRC-SMC",
     "ladrc4_uniform": "LADRC-SMC (4th order, delay, no SP)",
     "sp_uniform": "LADRC-SMC-SP",
+    "rhmpc_step": "receding-horizon MPC, step",
+    "rhmpc_uniform": "receding-horizon MPC",
 }
 
 # Metrics of the tracking window start here: every run starts 1 rad off its reference and the paper
@@ -107,7 +112,7 @@ MARGIN_LABELS = {
     "margin_sp_model_mismatch": "LADRC-SMC-SP, model predictor, ±20 % mismatch",
 }
 DELAY_GRID = (0.0, 0.025, 0.05, 0.1, 0.15, 0.2) + tuple(0.25 * i for i in range(1, 13))
-TUNED = {scheme: f"experiments/tuning/{scheme}/gains.json" for scheme in ("smc", "ladrc", "ladrc4", "sp")}
+TUNED = {scheme: f"experiments/tuning/{scheme}/gains.json" for scheme in ("smc", "ladrc", "ladrc4", "sp", "rhmpc")}
 
 STUDIES = {
     # The claims: Table 2 gains, the uniform disturbance (the step disturbance is deterministic, so
@@ -117,6 +122,8 @@ STUDIES = {
     "ladrc_uniform": Study("ladrc", {}),
     "ladrc4_uniform": Study("ladrc4", {}),
     "sp_uniform": Study("sp", {}),
+    # Not in the paper: a receding-horizon, torque-constrained MPC with its hand-set weights.
+    "rhmpc_uniform": Study("rhmpc", {}),
     # Not in the paper: the realisable predictor against the oracle when the true plant is off by ±20 %.
     "sp_oracle_mismatch": Study("sp", {"predictor": "oracle"}, mismatch=0.2),
     "sp_model_mismatch": Study("sp", {"predictor": "model"}, mismatch=0.2),

@@ -283,8 +283,40 @@ def _margin_section(mc: dict) -> list[str]:
     return out
 
 
+def _fair_mpc_section(single: dict, mc: dict) -> list[str]:
+    """C1 asked of a receding-horizon MPC (docs/model.md, 'rhmpc'), hand-set and tuned."""
+    rows = [("SMC", "Table 2", "smc", "smc_uniform"), ("SMC", "tuned", None, "tuned_smc"),
+            ("MPC of Eqs. 13-17", "Table 2", "mpc", "mpc_uniform"),
+            ("receding-horizon MPC", "hand-set", "rhmpc", "rhmpc_uniform"), ("receding-horizon MPC", "tuned", None, "tuned_rhmpc")]  # fmt: skip
+    out = [
+        "| controller | gains | ISE θ1, step, seed 0 | t ≥ 10 s | ISE θ1, uniform (MC) | t ≥ 10 s | ISE f (MC) | peak e_f (MC, N) | peak \\|τ\\| (MC, N·m) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, label, run, study in rows:
+        m = mc[study]
+        step = (g(single[f"{run}_step"]["ise_theta1"]), g(single[f"{run}_step"]["ise_theta1_settled"])) if run else ("—", "—")
+        tau = np.maximum(m["peak_tau1"], m["peak_tau2"])
+        out.append(f"| {name} | {label} | {step[0]} | {step[1]} | {dist(m['ise_theta1'])} | {dist(m['ise_theta1_settled'])} | "
+                   f"{dist(m['ise_f'])} | {dist(m['peak_ef'])} | {dist(tau)} |")  # fmt: skip
+    pairs = (("smc_uniform", "rhmpc_uniform", "SMC (Table 2) against the hand-set receding-horizon MPC"),
+             ("tuned_smc", "tuned_rhmpc", "tuned SMC against tuned receding-horizon MPC"))  # fmt: skip
+    said = []
+    for a, b, what in pairs:
+        frac = float(np.mean(mc[a]["ise_theta1"] < mc[b]["ise_theta1"]))
+        frac_settled = float(np.mean(mc[a]["ise_theta1_settled"] < mc[b]["ise_theta1_settled"]))
+        said.append(f"{what}: SMC has the lower ISE θ1 in {pct(frac)} of the seeds ({pct(frac_settled)} after t = {T_SETTLE:g} s)")
+    ratio = float(np.median(mc["tuned_rhmpc"]["ise_theta1"] / mc["tuned_smc"]["ise_theta1"]))
+    tau = {k: float(np.median(np.maximum(mc[k]["peak_tau1"], mc[k]["peak_tau2"]))) for k in ("tuned_smc", "tuned_rhmpc")}
+    out += ["", "; ".join(said) + f" (median ratio of the tuned ISEs rhmpc/SMC {g(ratio)}). The budgets differ: the tuned "
+            f"SMC commands up to {g(tau['tuned_smc'])} N·m (smc runs without saturation and its tuning only penalises the excess), "
+            f"the tuned receding-horizon MPC {g(tau['tuned_rhmpc'])} N·m, its QP's bound. The receding-horizon MPC feeds back no "
+            "force, so a disturbance's effect on f is not corrected, where SMC's K_f divides it by 1 + K_f: its force errors "
+            "are larger by construction."]  # fmt: skip
+    return out
+
+
 def _tuned_section(mc: dict) -> list[str]:
-    names = {"smc": "smc_uniform", "ladrc": "ladrc_uniform", "ladrc4": "ladrc4_uniform", "sp": "sp_uniform"}
+    names = {"smc": "smc_uniform", "ladrc": "ladrc_uniform", "ladrc4": "ladrc4_uniform", "sp": "sp_uniform", "rhmpc": "rhmpc_uniform"}
     out = [
         "| scheme | gains | diverged | ISE θ1 (rad²·s) | ISE θ1, t ≥ 10 s | ISE f (N²·s) | peak e_f (N) | tuned better on ISE θ1 |",
         "|---|---|---|---|---|---|---|---|",
@@ -292,7 +324,7 @@ def _tuned_section(mc: dict) -> list[str]:
     for scheme, base_name in names.items():
         base, tuned = mc[base_name], mc[f"tuned_{scheme}"]
         better = pct(np.mean(tuned["ise_theta1"] < base["ise_theta1"]))
-        for label, m, b in (("Table 2", base, ""), ("tuned", tuned, better)):
+        for label, m, b in (("Table 2" if scheme != "rhmpc" else "hand-set", base, ""), ("tuned", tuned, better)):
             out.append(f"| {scheme} | {label} | {pct(np.mean(m['diverged']))} | {dist(m['ise_theta1'])} | {dist(m['ise_theta1_settled'])} | {dist(m['ise_f'])} | {dist(m['peak_ef'])} | {b} |")
     out += ["", "Tuned gains: " + ", ".join(f"[{s}]({'../' + p})" for s, p in TUNED.items()) + " (made by `bash tuning/run_experiments.sh`, docs/tuning.md); the tuning trained on seeds 0-3 (0-7 for sp) of its own key stream, not on these."]
     return out
@@ -352,6 +384,14 @@ def render(single: dict, studies: dict, meta: dict) -> str:
         "predictor keep the nominal p. Median [5 %, 95 %] over the seeds:",
         "",
         *_predictor_section(studies),
+        "",
+        f"### C1 against a receding-horizon MPC (uniform disturbance, {n} seeds)",
+        "",
+        "The paper's MPC (Eqs. 13-17) has no horizon and no constraints, so C1 says nothing about model predictive "
+        "control as the field knows it. `rhmpc` is that controller: a QP every 10 ms over a 0.1 s horizon, torques "
+        "within ±200 N·m (docs/model.md). Median [5 %, 95 %] over the seeds; the step rows are the one deterministic run.",
+        "",
+        *_fair_mpc_section(single, studies),
         "",
         "### The delay margin of each scheme",
         "",

@@ -7,7 +7,8 @@ import reference_impl as ref
 import legjax
 
 T = 3.0
-CASES = [(scheme, dist, {}) for scheme in legjax.SCHEMES for dist in ("none", "step", "uniform")]
+# rhmpc's independent loop (NumPy + OSQP) is tests/test_rhmpc.py: its QPs agree to the solver's tolerance, not round-off.
+CASES = [(scheme, dist, {}) for scheme in legjax.SCHEMES if scheme != "rhmpc" for dist in ("none", "step", "uniform")]
 CASES += [
     ("sp", "uniform", {"predictor": "model"}),
     ("sp", "step", {"predictor": "model", "saturation": False}),

@@ -43,7 +43,8 @@ def test_cli_writes_npz_plot_and_metrics(tmp_path):
     assert (tmp_path / "run.png").stat().st_mode & 0o777 == 0o666 & ~umask  # as if opened normally
 
 
-@pytest.mark.parametrize("scheme,disturbance", [("mpc", "step"), ("smc", "uniform"), ("ladrc", "none"), ("ladrc4", "uniform"), ("sp", "step")])
+@pytest.mark.parametrize("scheme,disturbance", [("mpc", "step"), ("smc", "uniform"), ("ladrc", "none"), ("ladrc4", "uniform"), ("sp", "step"),
+                                                ("rhmpc", "pulse")])  # fmt: skip
 def test_every_scheme_runs_30_s(tmp_path, capsys, scheme, disturbance):
     out, plot = tmp_path / f"{scheme}.npz", tmp_path / f"{scheme}.pdf"
     assert main(["--scheme", scheme, "--disturbance", disturbance, "--out", str(out), "--plot", str(plot)]) == 0
@@ -54,6 +55,9 @@ def test_every_scheme_runs_30_s(tmp_path, capsys, scheme, disturbance):
         assert np.all(np.isfinite(data[name])), name
     assert metrics["diverged"] == (scheme == "ladrc4")  # claim C4: without the predictor the delay destabilises
     assert plot.stat().st_size > 5_000
+    if scheme == "rhmpc":  # the QP's bounds: nothing for the saturation to clip
+        assert np.max(np.abs(data["tau"])) <= 200.0
+        np.testing.assert_array_equal(data["tau"], data["tau_applied"])
 
 
 def test_gains_file_replays(tmp_path, capsys):
@@ -87,6 +91,10 @@ BAD = [
     (["--scheme", "smc", "--out", "run.txt"], "must end in one of ['.npz']"),
     (["--scheme", "smc", "--plot", "run.xyz"], "must end in one of"),
     (["--scheme", "smc", "--bogus"], "unrecognized arguments: --bogus"),
+    (["--scheme", "rhmpc", "--horizon", "0"], "mpc_horizon=0 must be a positive integer"),
+    (["--scheme", "rhmpc", "--interval", "0.0015"], "mpc_interval=0.0015 must be a whole number (≥ 1) of steps dt=0.001"),
+    (["--scheme", "rhmpc", "--saturation", "none"], "saturation=False does not apply to scheme 'rhmpc'"),
+    (["--scheme", "smc", "--horizon", "5"], "mpc_horizon=5 applies only to scheme 'rhmpc'"),
     ([], "the following arguments are required: --scheme"),
 ]
 

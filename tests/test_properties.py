@@ -130,7 +130,9 @@ def test_valid_random_configs_run_finite(scheme, disturbance, T, seed):
 DESTABILISING = {"mpc": {"k1": 1e8}, "smc": {"Delta": 1e5}, "ladrc": {"omega_c": 1e4}, "ladrc4": {"omega_c": 1e4}, "sp": {"omega_o": 1e4}}
 
 
-@pytest.mark.parametrize("scheme", legjax.SCHEMES)
+# rhmpc is left out: its QP bounds every command by ±torque_limit, so no weight makes the controls
+# overflow, and no weights are known that drive the leg out of the valid region within 3 s.
+@pytest.mark.parametrize("scheme", [s for s in legjax.SCHEMES if s != "rhmpc"])
 def test_destabilising_gains_finish_flagged_finite_and_the_metrics_say_so(scheme):
     """T = 3 s with the scheme's defaults: the rollouts test_against_reference compiles."""
     config, params = legjax.configure(scheme, T=3.0)

@@ -118,7 +118,9 @@ def test_fractional_delay_is_continuous_in_the_delay():
 GRADIENT_T = 4.6
 
 
-@pytest.mark.parametrize("scheme", legjax.SCHEMES)
+# rhmpc's gradient across the singularity, with its check against central differences, is in
+# tests/test_rhmpc.py (one compile of its reverse mode through the QPs serves both).
+@pytest.mark.parametrize("scheme", [s for s in legjax.SCHEMES if s != "rhmpc"])
 def test_gradients_are_finite_across_the_singularity(scheme):
     config, params = legjax.configure(scheme, T=GRADIENT_T, delay=1.0 if scheme in ("ladrc4", "sp") else None)
     grads, metrics = jax.grad(_loss, argnums=1, has_aux=True)(config, params, jax.random.PRNGKey(0))

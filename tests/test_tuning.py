@@ -197,6 +197,8 @@ BAD = [
     (["--scheme", "sp", "--mismatch", "0.3"], "mismatch=0.3 must be in [0, 0.2381)"),
     (["--scheme", "smc", "--order", "3"], "order=3 applies only to the LADRC schemes"),
     (["--scheme", "smc", "--delay-mismatch", "0.1"], "only ladrc, ladrc4 and sp have a sensor delay"),
+    (["--scheme", "rhmpc", "--mode", "forward"], "mode='forward' cannot differentiate rhmpc's QPs"),
+    (["--scheme", "rhmpc", "--tune", "Kf"], "unknown tunable(s) ['Kf'] for scheme 'rhmpc'"),
     (["--scheme", "smc", "--force-sensor", "delay", "--bound", "Kf=0.01:200", "--starts", "1", "--T", "0.5", "--short-T", "0.5",
       "--short-steps", "0", "--batch", "2"], "diverge on every one of the 2 training rollouts"),
 ]

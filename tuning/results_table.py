@@ -9,7 +9,7 @@ import json
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent / "experiments" / "tuning"
-RUNS = ("smc", "ladrc", "sp", "sp_cvar", "sp_ideal_force", "sp_paper_structure", "ladrc4")
+RUNS = ("smc", "ladrc", "sp", "sp_cvar", "sp_ideal_force", "sp_paper_structure", "ladrc4", "rhmpc")
 
 
 def _num(text: str, spec: str = ".4g") -> str:

@@ -25,5 +25,7 @@ tune sp_cvar --scheme sp --aggregate cvar:0.25
 tune sp_ideal_force --scheme sp --force-sensor ideal
 # The paper's structure (N = 4, the predictor outputs S'(θ̂1): k_pv left at 0) with the same search.
 tune sp_paper_structure --scheme sp --order 4 --tune omega_o,omega_c,b0,Kp,Kf,Delta,k_ff,z0
+# The receding-horizon MPC (not in the paper), the fair MPC baseline of claim C1.
+tune rhmpc --scheme rhmpc
 # The paper's claim on tuned gains: LADRC-SMC (N = 4, sensor) with the 2 s delay and no predictor.
 tune ladrc4 --scheme ladrc4

@@ -1,7 +1,8 @@
 """legjax: a differentiable JAX simulator of force/position control of a constrained two-link leg.
 
 It reproduces and extends "Enhanced Tracking in Legged Robots through Model Reduction and Hybrid
-Control Techniques" (MDPI, 2024): MPC, SMC, LADRC-SMC and LADRC-SMC with a Smith predictor.
+Control Techniques" (MDPI, 2024): MPC, SMC, LADRC-SMC and LADRC-SMC with a Smith predictor, and
+adds a receding-horizon, torque-constrained MPC (`rhmpc`) as a fair MPC baseline.
 The library computes in whatever precision JAX is configured for; enable float64 with
 ``jax.config.update("jax_enable_x64", True)`` (the command-line tools do), and call
 ``legjax.configure_xla()`` before the first JAX computation for XLA:CPU's fast loops
@@ -21,7 +22,7 @@ from legjax.config import (
     table2_gains,
     validate,
 )
-from legjax.controllers import LADRCSMCGains, MPCGains, SMCGains, mpc_gains_from_horizon
+from legjax.controllers import LADRCSMCGains, MPCGains, RHMPCGains, SMCGains, mpc_gains_from_horizon
 from legjax.disturbance import DISTURBANCES, DisturbanceParams
 from legjax.metrics import compute_metrics, metrics_to_json, rollout_metrics
 from legjax.plant import PlantParams

@@ -79,3 +79,20 @@ def add_force_sensor_arguments(parser, default: str | None = "ideal", default_te
                         help="contact-force measurement: ideal (the paper's, same instant), delay (one step late) or lowpass "
                              f"(first order, --force-bandwidth, one step late); default {default_text}")  # fmt: skip
     parser.add_argument("--force-bandwidth", type=float, default=None, help="bandwidth ω_f of the lowpass force sensor in rad/s (default 200)")
+
+
+_RHMPC_OPTIONS = (("horizon", "mpc_horizon", int), ("moves", "mpc_moves", int), ("interval", "mpc_interval", float),
+                  ("qp_iterations", "qp_iterations", int))  # fmt: skip
+
+
+def add_rhmpc_arguments(parser) -> None:
+    """--horizon, --moves, --interval and --qp-iterations of the receding-horizon MPC (rhmpc)."""
+    parser.add_argument("--horizon", type=int, default=None, help="rhmpc: prediction intervals H (default 10)")
+    parser.add_argument("--moves", type=int, default=None, help="rhmpc: free moves N_u ≤ H (default 3)")
+    parser.add_argument("--interval", type=float, default=None, help="rhmpc: control interval Δt_c in s, a multiple of --dt (default 0.01)")
+    parser.add_argument("--qp-iterations", type=int, default=None, help="rhmpc: ADMM iterations per QP (default 25)")
+
+
+def rhmpc_options(args) -> dict:
+    """The Config fields of the rhmpc options given on the command line."""
+    return {field: getattr(args, name) for name, field, _ in _RHMPC_OPTIONS if getattr(args, name, None) is not None}

@@ -17,6 +17,7 @@ import numpy as np
 
 from legjax.controllers.ladrc import LADRCSMCGains, table2_ladrc_smc
 from legjax.controllers.mpc import MPCGains, table2_mpc
+from legjax.controllers.rhmpc import QP_SOLVERS, RHMPCGains, Settings, default_rhmpc
 from legjax.controllers.smc import SMCGains, table2_smc
 from legjax.controllers.smith_predictor import PREDICTORS
 from legjax.discretize import DISCRETIZATIONS
@@ -25,13 +26,14 @@ from legjax.plant import PlantParams, default_plant
 from legjax.reference import ReferenceParams, default_reference
 from legjax.sensor import SensorParams, default_sensor
 
-SCHEMES = ("mpc", "smc", "ladrc", "ladrc4", "sp")
+SCHEMES = ("mpc", "smc", "ladrc", "ladrc4", "sp", "rhmpc")
 PAPER_NAMES = {
     "mpc": "MPC (Eqs. 13-17)",
     "smc": "SMC (Eqs. 18-19)",
     "ladrc": "LADRC-SMC, N = 2 (Eq. 28)",
     "ladrc4": "LADRC-SMC, N = 4, sensor + delay, no predictor (Eq. 31, CE)",
     "sp": "LADRC-SMC-SP (Eq. 31, CD)",
+    "rhmpc": "receding-horizon MPC (not in the paper)",
 }
 LADRC_SCHEMES = ("ladrc", "ladrc4", "sp")
 SMC_REFERENCES = ("setpoint", "feedforward")
@@ -46,7 +48,7 @@ class Config:
     scheme: one of SCHEMES.
     disturbance: 'none' | 'step' | 'uniform' | 'pulse'.
     T, dt: horizon and step (s); T must be a whole number of steps.
-    saturation: clip joint torques at ±torque_limit (default: on for ladrc4 and sp).
+    saturation: clip joint torques at ±torque_limit (default: on for ladrc4 and sp; always on for rhmpc).
     predictor: 'oracle' | 'model' Smith predictor (sp only).
     order: LADRC order N (default 2 for ladrc, 4 for ladrc4 and sp).
     sensor: S(s) of Eq. (30) in the outer measurement path (default: on for ladrc4 and sp).
@@ -61,6 +63,12 @@ class Config:
       the force of the same instant, an exactly solved algebraic loop), 'delay' (the sample of the
       previous step) or 'lowpass' (a first-order filter of bandwidth `Params.force_bandwidth`,
       sampled once per step, so also one step late); docs/model.md.
+    mpc_horizon, mpc_moves, mpc_interval, qp_iterations: the receding-horizon MPC (rhmpc only): H
+      prediction intervals of Δt_c = mpc_interval seconds (a whole number of steps dt, the torque
+      held over each), N_u = mpc_moves free moves (interval i applies move min(i, N_u − 1)), and
+      the solver iterations of each interval's QP (`legjax.controllers.rhmpc`). qp_solver:
+      'boxosqp' (jaxopt, warm-started ADMM; the default, chosen by measurement) or 'qpax'
+      (interior point; needs `pip install qpax`; docs/performance.md, "rhmpc").
     min_hold: shortest sample-and-hold period (s) of the uniform disturbance that the rollout draws
       for: it draws ⌊T/min_hold⌋ + 1 intervals up front, and `DisturbanceParams.hold_time` may be any
       traced value ≥ min_hold (default 0.1 s, the Simulink block's sample time).
@@ -81,6 +89,11 @@ class Config:
     s_min: float = 0.05
     min_hold: float = 0.1
     force_sensor: str = "ideal"
+    mpc_horizon: int = 10
+    mpc_moves: int = 3
+    mpc_interval: float = 0.01
+    qp_iterations: int = 25
+    qp_solver: str = "boxosqp"
 
     def __post_init__(self):
         _one_of("scheme", self.scheme, SCHEMES)
@@ -97,7 +110,7 @@ class Config:
             raise ValueError(f"T={T!r} is not a whole number of steps of dt={dt!r} (T/dt = {steps!r})")
         delayed = self.scheme in _DELAY_SCHEMES
         defaults = {
-            "saturation": delayed,
+            "saturation": delayed or self.scheme == "rhmpc",
             "sensor": delayed,
             "order": 2 if self.scheme == "ladrc" else 4,
             "max_delay": 2.0 if delayed else 0.0,
@@ -127,10 +140,45 @@ class Config:
             raise ValueError(f"s_min={s_min!r} must be in [0, 1)")
         if _positive_float("min_hold", self.min_hold) < dt:
             raise ValueError(f"min_hold={self.min_hold!r} must be at least dt={dt!r}")
+        self._check_mpc()
+
+    def _check_mpc(self):
+        if self.scheme != "rhmpc":
+            for field in ("mpc_horizon", "mpc_moves", "mpc_interval", "qp_iterations", "qp_solver"):
+                default = Config.__dataclass_fields__[field].default
+                if getattr(self, field) != default:
+                    raise ValueError(f"{field}={getattr(self, field)!r} applies only to scheme 'rhmpc'")
+        for name in ("mpc_horizon", "mpc_moves", "qp_iterations"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{name}={value!r} must be a positive integer")
+        if self.mpc_moves > self.mpc_horizon:
+            raise ValueError(f"mpc_moves={self.mpc_moves!r} must not exceed mpc_horizon={self.mpc_horizon!r} (N_u ≤ H)")
+        _one_of("qp_solver", self.qp_solver, QP_SOLVERS)
+        if self.qp_solver == "qpax":
+            try:
+                import qpax  # noqa: F401
+            except ImportError:
+                raise ValueError("qp_solver='qpax' needs the qpax package: pip install qpax") from None
+        interval = _positive_float("mpc_interval", self.mpc_interval)
+        ratio = interval / self.dt
+        if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-9 * ratio:
+            raise ValueError(f"mpc_interval={self.mpc_interval!r} must be a whole number (≥ 1) of steps dt={self.dt!r}")
+        if self.scheme == "rhmpc" and not self.saturation:
+            raise ValueError("saturation=False does not apply to scheme 'rhmpc': its QP keeps every torque within ±torque_limit")
 
     @property
     def n_steps(self) -> int:
         return round(self.T / self.dt)
+
+    @property
+    def mpc_steps(self) -> int:
+        """Plant steps per control interval of rhmpc."""
+        return round(self.mpc_interval / self.dt)
+
+    @property
+    def mpc_settings(self) -> Settings:
+        return Settings(self.mpc_horizon, self.mpc_moves, self.mpc_steps * self.dt, self.qp_iterations, self.qp_solver)
 
     @property
     def n_draws(self) -> int:
@@ -141,7 +189,7 @@ class Config:
 class Params(NamedTuple):
     """Every traced input of a rollout; each field is an array leaf (or a NamedTuple of them).
 
-    gains: MPCGains | SMCGains | LADRCSMCGains, per scheme.
+    gains: MPCGains | SMCGains | LADRCSMCGains | RHMPCGains, per scheme.
     plant: the simulated (true) leg. nominal: the leg the controllers and the predictor assume.
     x0: (2,) initial (θ1, θ̇1), rad and rad/s.
     reference, disturbance: see their modules.
@@ -167,8 +215,10 @@ class Params(NamedTuple):
 
 
 def table2_gains(scheme: str, order: int | None = None):
-    """The paper's hand-tuned gains (Table 2) for a scheme."""
+    """The paper's hand-tuned gains (Table 2) for a scheme; rhmpc, not in the paper, has hand-set weights."""
     _one_of("scheme", scheme, SCHEMES)
+    if scheme == "rhmpc":
+        return default_rhmpc()
     if scheme == "mpc":
         return table2_mpc()
     if scheme == "smc":
@@ -199,8 +249,9 @@ def default_params(config: Config) -> Params:
 # ---------------------------------------------------------------------------------------------
 # Gains as plain mappings (gains files, tuning).
 
-_GAIN_TYPES = {"mpc": MPCGains, "smc": SMCGains, "ladrc": LADRCSMCGains, "ladrc4": LADRCSMCGains, "sp": LADRCSMCGains}
-_POSITIVE_GAINS = ("Kp", "Kf", "Delta", "omega_o", "omega_c", "b0", "k1", "k2", "k3")
+_GAIN_TYPES = {"mpc": MPCGains, "smc": SMCGains, "ladrc": LADRCSMCGains, "ladrc4": LADRCSMCGains, "sp": LADRCSMCGains,
+               "rhmpc": RHMPCGains}  # fmt: skip
+_POSITIVE_GAINS = ("Kp", "Kf", "Delta", "omega_o", "omega_c", "b0", "k1", "k2", "k3", "q_theta", "q_dtheta", "q_f", "r_dtau")
 # Gains a gains file may leave out, with the value that reproduces files written before they
 # existed: k_ff = 0 is the paper's set-point mode, k_pv = 0 the paper's Smith predictor (Eq. 30).
 _OPTIONAL_GAINS = {scheme: {"k_ff": 0.0, "k_pv": 0.0} for scheme in ("ladrc", "ladrc4", "sp")}

@@ -12,7 +12,19 @@ import sys
 import time
 from pathlib import Path
 
-from legjax._cli import ArgumentParser, UsageError, add_force_sensor_arguments, announce_float64, check_out_dir, cpu_count, fail, parse_float_or_none, start_jax
+from legjax._cli import (
+    ArgumentParser,
+    UsageError,
+    add_force_sensor_arguments,
+    add_rhmpc_arguments,
+    announce_float64,
+    check_out_dir,
+    cpu_count,
+    fail,
+    parse_float_or_none,
+    rhmpc_options,
+    start_jax,
+)
 
 PROG = "python -m legjax.mc"
 OUTPUTS = ("summary.json", "summary.csv", "samples.npz", "bands.png", "histograms.png", "delay_margin.png")
@@ -34,6 +46,7 @@ def _parser() -> ArgumentParser:
     p.add_argument("--saturation", type=parse_float_or_none, default="default", help="torque limit in N·m or 'none'")
     p.add_argument("--gains", default=None, help="JSON gains file (e.g. a tuning run's gains.json)")
     add_force_sensor_arguments(p)
+    add_rhmpc_arguments(p)
     p.add_argument("--T", type=float, default=30.0)
     p.add_argument("--dt", type=float, default=0.001)
     p.add_argument("--chunk", type=int, default=256, help="rollouts per compiled call (default 256)")
@@ -65,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         config, params = configure(
             args.scheme, disturbance=args.disturbance, T=args.T, dt=args.dt, delay=delay, saturation=saturation,
             predictor=args.predictor, gains=args.gains, force_sensor=args.force_sensor, force_bandwidth=args.force_bandwidth,
+            **rhmpc_options(args),
         )  # fmt: skip
         validate(config, params)
         study = Study(config, params, n=args.n, seed=args.seed, mismatch=args.mismatch, delays=grid, chunk=args.chunk)

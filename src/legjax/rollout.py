@@ -33,6 +33,7 @@ from legjax.backend import loops_configured
 from legjax.config import LADRC_SCHEMES, Config, Params, validate
 from legjax.controllers.ladrc import controller_gains, ladrc_control, leso_discrete, leso_update
 from legjax.controllers.mpc import mpc_torque
+from legjax.controllers.rhmpc import cold_start, plan_of, rhmpc_command
 from legjax.controllers.smc import smc_torque
 from legjax.controllers.smith_predictor import smith_measurement
 from legjax.disturbance import disturbance, draw
@@ -88,6 +89,7 @@ class LoopState(NamedTuple):
     model_x: tuple  # the model predictor's nominal leg (θ1, θ̇1), or ()
     control_buffer: jax.Array  # D^c delay line on u, or (0,)
     f_measured: tuple  # the sampled force sensor's output (f_m,), or () for the ideal sensor
+    mpc: tuple  # rhmpc's QP solution (a controllers.rhmpc.Warm), whose first move is the torque held, or ()
     diverged: jax.Array  # () bool
     t_diverged: jax.Array  # () s
 
@@ -134,11 +136,14 @@ def _inner_reference(config: Config, params: Params, ref, u):
     return u, k_ff * ref.dtheta1, k_ff * ref.ddtheta1
 
 
-def _inner_loop(config: Config, params: Params, plant, x, ref, u, d, f_measured=()):
+def _inner_loop(config: Config, params: Params, plant, x, ref, u, d, f_measured=(), mpc=()):
     """SMC or MPC torque on the leg `plant` at state x, and the exactly solved force loop (or, with
-    a sampled force sensor, the force the command causes)."""
+    a sampled force sensor, the force the command causes). rhmpc applies the torque it holds."""
     terms = reduced_terms(params.nominal, x)
-    if config.scheme == "mpc":
+    if config.scheme == "rhmpc":
+        plan = plan_of(mpc, params.torque_limit)
+        tau_a, tau_b = (plan[0, 0], plan[0, 1]), (jnp.zeros_like(x[0]), jnp.zeros_like(x[0]))
+    elif config.scheme == "mpc":
         tau_a, tau_b = mpc_torque(params.gains, terms, (ref.theta[0], ref.theta[1]), ref.f)
     else:
         gains = params.gains if config.scheme == "smc" else params.gains.smc
@@ -155,10 +160,12 @@ def _initial_state(config: Config, params: Params, pre: _Precomputed) -> LoopSta
     x0 = (params.x0[0], params.x0[1])
     state = LoopState(
         x=x0, z=(), sensor=(), sensor_buffer=empty, predictor_sensor=(), predictor_buffer=empty, model_x=(),
-        control_buffer=empty, f_measured=(), diverged=jnp.asarray(False), t_diverged=jnp.asarray(-1.0, dtype=dtype),
+        control_buffer=empty, f_measured=(), mpc=(), diverged=jnp.asarray(False), t_diverged=jnp.asarray(-1.0, dtype=dtype),
     )  # fmt: skip
     if config.force_sensor != "ideal":  # before the first sample, the sensor reads the reference f_d(0)
         state = state._replace(f_measured=(reference(params.reference, jnp.zeros_like(x0[0])).f,))
+    if config.scheme == "rhmpc":  # no plan yet: the first is made at k = 0, its rate cost against τ = 0
+        state = state._replace(mpc=cold_start(config.mpc_moves, dtype))
     if config.scheme not in LADRC_SCHEMES:
         return state
     n_sensor = delay_line.buffer_length(config.max_delay, config.dt)
@@ -228,11 +235,30 @@ def _outer_loop(config: Config, params: Params, pre: _Precomputed, state: LoopSt
     return u, measurement, nxt
 
 
+def _rhmpc_plan(config: Config, params: Params, state: LoopState, k: jax.Array):
+    """rhmpc's QP solution after step k: re-planned at the first step of each interval, else kept.
+
+    k is the scan's index, never batched, so under `vmap` this stays a branch (not a select that
+    would solve the QP at every step)."""
+    settings = config.mpc_settings
+
+    def replan(operand):
+        x, warm = operand
+        t = k.astype(x.dtype) * config.dt + settings.interval * jnp.arange(settings.horizon + 1, dtype=x.dtype)
+        refs = jax.vmap(lambda t: reference(params.reference, t))(t)
+        tau_prev = plan_of(warm, params.torque_limit)[0]  # held over the interval now ending
+        return rhmpc_command(params.gains, params.nominal, x, warm, tau_prev, refs.theta1, refs.dtheta1, refs.f[:-1],
+                             params.torque_limit, settings)  # fmt: skip
+
+    operand = (jnp.stack(state.x), state.mpc)
+    return jax.lax.cond(k % config.mpc_steps == 0, replan, lambda operand: operand[1], operand)
+
+
 def _all_finite(values) -> jax.Array:
     leaves = jax.tree_util.tree_leaves(values)
-    out = jnp.isfinite(leaves[0])
+    out = jnp.all(jnp.isfinite(leaves[0]))
     for leaf in leaves[1:]:
-        out = out & jnp.isfinite(leaf)
+        out = out & jnp.all(jnp.isfinite(leaf))
     return out
 
 
@@ -246,14 +272,16 @@ def _step(config: Config, params: Params, pre: _Precomputed, state: LoopState, i
         u, measurement, nxt = _outer_loop(config, params, pre, state, k, ref)
     else:
         u, measurement, nxt = ref.theta1, x[0], {}
-    loop = _inner_loop(config, params, params.plant, x, ref, u, d, state.f_measured)
+    if config.scheme == "rhmpc":
+        nxt["mpc"] = _rhmpc_plan(config, params, state, k)
+    loop = _inner_loop(config, params, params.plant, x, ref, u, d, state.f_measured, nxt.get("mpc", ()))
     if state.f_measured:  # the sensor samples this step's force; the controller sees it next step
         a = jnp.exp(-params.force_bandwidth * dt) if config.force_sensor == "lowpass" else 0.0
         nxt["f_measured"] = (a * state.f_measured[0] + (1.0 - a) * loop.f,)
     nxt["x"] = rk4_step(params.plant, x, (loop.tau_applied[0] + d0, loop.tau_applied[1] + d1), dt)
 
     candidate = state._replace(**nxt)
-    finite = _all_finite((candidate.x, candidate.z, candidate.model_x, candidate.f_measured, loop.f, loop.tau_cmd, u))
+    finite = _all_finite((candidate.x, candidate.z, candidate.model_x, candidate.f_measured, candidate.mpc, loop.f, loop.tau_cmd, u))
     bad = ~finite | (jnp.abs(candidate.x[0]) > THETA1_LIMIT) | (jnp.abs(candidate.x[1]) > DTHETA1_LIMIT)
     # Steps past the horizon only pad a segmented scan to whole segments: they change nothing.
     bad = bad & (k <= config.n_steps)

@@ -6,7 +6,17 @@ Example: python -m legjax.simulate --scheme sp --disturbance uniform --seed 0 --
 import json
 import sys
 
-from legjax._cli import ArgumentParser, UsageError, add_force_sensor_arguments, announce_float64, fail, parse_float_or_none, start_jax
+from legjax._cli import (
+    ArgumentParser,
+    UsageError,
+    add_force_sensor_arguments,
+    add_rhmpc_arguments,
+    announce_float64,
+    fail,
+    parse_float_or_none,
+    rhmpc_options,
+    start_jax,
+)
 
 PROG = "python -m legjax.simulate"
 
@@ -25,11 +35,12 @@ def _parser() -> ArgumentParser:
     p.add_argument("--delay", type=float, default=None, help="sensor delay D^s in s (default 2 for ladrc4/sp, else 0)")
     p.add_argument("--control-delay", type=float, default=0.0, help="control delay D^c in s between LADRC and SMC (default 0)")
     p.add_argument("--saturation", type=parse_float_or_none, default="default",
-                   help="torque limit in N·m, or 'none' (default: 200 for ladrc4/sp, none otherwise)")  # fmt: skip
+                   help="torque limit in N·m, or 'none' (default: 200 for ladrc4/sp/rhmpc, none otherwise)")  # fmt: skip
     p.add_argument("--predictor", default="oracle", choices=PREDICTORS, help="Smith predictor for sp (default oracle)")
     p.add_argument("--leso", default="zoh", choices=("zoh", "euler"), help="LESO discretisation (default zoh)")
     p.add_argument("--gains", default=None, help="JSON gains file (every gain of the scheme)")
     add_force_sensor_arguments(p)
+    add_rhmpc_arguments(p)
     p.add_argument("--out", default=None, help="write the trajectory to this .npz")
     p.add_argument("--plot", default=None, help="write a figure (.png, .pdf or .svg)")
     return p
@@ -59,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
             args.scheme, disturbance=args.disturbance, T=args.T, dt=args.dt, delay=args.delay,
             control_delay=args.control_delay, saturation=saturation, predictor=args.predictor,
             gains=args.gains, leso=args.leso, force_sensor=args.force_sensor, force_bandwidth=args.force_bandwidth,
+            **rhmpc_options(args),
         )  # fmt: skip
         from legjax.config import validate
 

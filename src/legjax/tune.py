@@ -60,7 +60,8 @@ def _parser() -> ArgumentParser:
     p.add_argument("--lr", type=float, default=0.05, help="Adam learning rate on the log-gains (default 0.05)")
     p.add_argument("--clip", type=float, default=1.0, help="global gradient-norm clip (default 1)")
     p.add_argument("--patience", type=int, default=15, help="early stopping patience in full-horizon steps (default 15)")
-    p.add_argument("--mode", default="forward", choices=("reverse", "forward"), help="gradient mode (default forward: faster for the default gains, memory independent of T)")
+    p.add_argument("--mode", default=None, choices=("reverse", "forward"),
+                   help="gradient mode (default forward: faster for the default gains, memory independent of T; reverse for rhmpc)")
     p.add_argument("--weights", default="1,1,1", help="weights of ISE_θ1, ISE_f and the torque penalty (default 1,1,1)")
     p.add_argument("--order", type=int, default=None, help="LESO order N of ladrc/ladrc4/sp (default 2 for ladrc and sp, 4 for ladrc4)")
     p.add_argument("--aggregate", default="mean", help="loss over the training rollouts: 'mean' or 'cvar:α', the mean of the worst α fraction (default mean)")
@@ -340,7 +341,8 @@ def _finish(tuner, state, out: Path, elapsed: float, quiet: bool) -> int:
 
     options = tuner.options
     tuned = tuner.space.decode(jnp.asarray(state.best_phi), tuner.params.gains)
-    _say(f"legjax.tune: evaluating Table 2 and tuned gains on {options.test} held-out seeds", quiet)
+    baseline = "hand-set" if options.scheme == "rhmpc" else "Table 2"  # rhmpc is not in the paper
+    _say(f"legjax.tune: evaluating {baseline} and tuned gains on {options.test} held-out seeds", quiet)
     results = held_out(tuner, tuned)
     rows = table_rows(results)
     print(format_table(rows, options.test))
@@ -349,7 +351,7 @@ def _finish(tuner, state, out: Path, elapsed: float, quiet: bool) -> int:
     if options.conditions:
         _say(f"legjax.tune: evaluating both under the held-out conditions (mismatch: {MISMATCH_DRAWS} plants)", quiet)
         condition_rows = held_out_conditions(tuner, tuned)
-        print(format_conditions(condition_rows))
+        print(format_conditions(condition_rows, baseline))
         _write_csv(out / "heldout_conditions.csv", condition_rows)
     key = jax.random.PRNGKey(options.test_seeds[0])
     # "Before" is the paper's Table 2 in the paper's structure (its LESO order, k_pv = 0), under
@@ -358,9 +360,9 @@ def _finish(tuner, state, out: Path, elapsed: float, quiet: bool) -> int:
     base_traj = rollout(paper_config, paper_params._replace(gains=default_params(paper_config).gains), key)
     tuned_traj = rollout(tuner.config, tuner.params._replace(gains=tuned), key)
     limit = float(tuner.params.torque_limit) if tuner.config.saturation else None
-    title = f"{PAPER_NAMES[options.scheme]}: Table 2 vs tuned, held-out seed {options.test_seeds[0]}, {tuner.config.force_sensor} force sensing"
-    plot_before_after(out / "before_after.png", base_traj, tuned_traj, limit, title)
-    plot_history(out / "loss.png", state.history, f"{options.scheme}: training loss")
+    title = f"{PAPER_NAMES[options.scheme]}: {baseline} vs tuned, held-out seed {options.test_seeds[0]}, {tuner.config.force_sensor} force sensing"
+    plot_before_after(out / "before_after.png", base_traj, tuned_traj, limit, title, baseline)
+    plot_history(out / "loss.png", state.history, f"{options.scheme}: training loss", baseline)
     # gains.json comes last: its presence means the run finished, so an interrupted one resumes.
     run_info = json.loads((out / "run.json").read_text())
     losses = {r["metric"]: r for r in rows}["loss"]

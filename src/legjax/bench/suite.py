@@ -115,7 +115,7 @@ def _sharded_ise(config, params, n_devices: int):
 
 
 def rollout_figures(setup: Setup, log) -> dict:
-    """Single rollouts, batches and compile times of smc and sp."""
+    """Single rollouts, batches and compile times of smc and sp; one rhmpc rollout."""
     out = {}
     for scheme in ("smc", "sp"):
         config, params = legjax.configure(scheme, T=setup.T)
@@ -145,6 +145,14 @@ def rollout_figures(setup: Setup, log) -> dict:
         out[f"{scheme}_batch_temp_mb"] = temp_memory_mb(compiled_batch)
         log(f"{scheme}: {batch} rollouts in chunks of {chunk} in {seconds:.2f} s over {n_dev} device(s), "
             f"{out[f'{scheme}_batch_steps_per_s'] / 1e6:.2f} M steps/s (compile {cb:.1f} s)")  # fmt: skip
+
+    # The receding-horizon MPC: a QP every 10 ms (issue 13's bound: ≤ 20× one smc rollout).
+    config, params = legjax.configure("rhmpc", T=setup.T)
+    compiled, _ = compile_time(jax.jit(legjax.rollout, static_argnums=0), config, params, key)
+    out["rhmpc_rollout_s"] = median_time(lambda: compiled(params, key), setup.single_repeats)
+    out["rhmpc_qps"] = -(-(config.n_steps + 1) // config.mpc_steps)
+    log(f"rhmpc: one {setup.T:g} s rollout {out['rhmpc_rollout_s'] * 1e3:.1f} ms ({out['rhmpc_qps']} QPs), "
+        f"{out['rhmpc_rollout_s'] / out['smc_rollout_s']:.1f}× smc")  # fmt: skip
     return out
 
 

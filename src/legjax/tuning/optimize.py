@@ -122,6 +122,9 @@ class TuneOptions:
             raise ValueError(f"weights={list(self.weights)!r} must be three numbers ≥ 0, not all zero")
         if self.mode not in GRADIENT_MODES:
             raise ValueError(f"mode={self.mode!r} is not one of {list(GRADIENT_MODES)}")
+        if self.scheme == "rhmpc" and self.mode == "forward":
+            raise ValueError("mode='forward' cannot differentiate rhmpc's QPs (jaxopt's implicit differentiation is a custom VJP, "
+                             "reverse mode only): use --mode reverse, rhmpc's default")  # fmt: skip
         for name in ("seed", "search_seed"):
             value = getattr(self, name)
             if (value is not None or name == "seed") and (isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < 2**20):
@@ -183,6 +186,9 @@ class TuneOptions:
 RECOMMENDED: dict[str, dict] = {
     "mpc": {"starts": 64}, "smc": {"starts": 64}, "ladrc": {"starts": 64}, "ladrc4": {"starts": 64},
     "sp": {"starts": 64, "order": 2, "predictor": "model", "mismatch": 0.2, "batch": 8, "force_sensor": "lowpass"},
+    # rhmpc: a QP per 10 ms makes each rollout ~10x an smc one, and jaxopt's implicit
+    # differentiation is a custom VJP, which forward mode cannot go through.
+    "rhmpc": {"starts": 16, "mode": "reverse"},
 }  # fmt: skip
 
 

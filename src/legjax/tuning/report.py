@@ -107,10 +107,12 @@ def held_out_conditions(tuner, tuned_gains) -> list[dict]:
     return rows
 
 
-def format_conditions(rows: list[dict]) -> str:
+def format_conditions(rows: list[dict], baseline: str = "Table 2") -> str:
+    """baseline: what the untuned column is ('Table 2', or 'hand-set' for rhmpc, which the paper lacks)."""
     head = (f"{'condition':<60}{'n':>4} | {'ISE θ1 mean':>11}{'p95':>9}{'ISE f':>10}{'sat %':>7}{'div':>4} | "
-            f"{'Table 2 θ1':>11}{'div':>4}")  # fmt: skip
-    lines = ["held-out conditions: tuned | Table 2 (the paper's gains and structure); means over the rollouts that did not diverge", head]
+            f"{baseline + ' θ1':>11}{'div':>4}")  # fmt: skip
+    what = "the paper's gains and structure" if baseline == "Table 2" else "the starting weights"
+    lines = [f"held-out conditions: tuned | {baseline} ({what}); means over the rollouts that did not diverge", head]
     def num(value, width: int, spec: str = ".4g") -> str:
         return f"{'—':>{width}}" if value is None else f"{value:>{width}{spec}}"
 
@@ -149,8 +151,9 @@ def format_table(rows: list[dict], n_seeds: int) -> str:
     return "\n".join(lines)
 
 
-def plot_before_after(path, base, tuned, torque_limit: float | None, title: str) -> None:
-    """θ1, f, e_f and τ against time on one held-out seed, Table 2 (dashed) and tuned (solid) on the same axes."""
+def plot_before_after(path, base, tuned, torque_limit: float | None, title: str, baseline: str = "Table 2") -> None:
+    """θ1, f, e_f and τ against time on one held-out seed, the baseline (Table 2, dashed) and tuned
+    (solid) on the same axes."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -159,7 +162,7 @@ def plot_before_after(path, base, tuned, torque_limit: float | None, title: str)
     from legjax.io import atomic_path
 
     t = np.asarray(base.t)
-    runs = ((base, "C7", "--", "Table 2"), (tuned, None, "-", "tuned"))
+    runs = ((base, "C7", "--", baseline), (tuned, None, "-", "tuned"))
     fig, axes = plt.subplots(4, 1, figsize=(9, 10.5), sharex=True, constrained_layout=True)
     ax = axes[0]
     ax.plot(t, np.asarray(base.theta_ref)[:, 0], "k:", lw=1.2, label=r"$\theta_{1d}$")
@@ -183,7 +186,7 @@ def plot_before_after(path, base, tuned, torque_limit: float | None, title: str)
     ax.legend(loc="upper right")
     ax = axes[3]
     for j, color in ((0, "C0"), (1, "C3")):
-        ax.plot(t, np.asarray(base.tau)[:, j], color=color, ls="--", lw=1.0, alpha=0.6, label=rf"$\tau_{j + 1}$ Table 2")
+        ax.plot(t, np.asarray(base.tau)[:, j], color=color, ls="--", lw=1.0, alpha=0.6, label=rf"$\tau_{j + 1}$ {baseline}")
         ax.plot(t, np.asarray(tuned.tau)[:, j], color=color, lw=1.3, label=rf"$\tau_{j + 1}$ tuned")
     if torque_limit is not None:
         for sign in (1, -1):
@@ -199,7 +202,7 @@ def plot_before_after(path, base, tuned, torque_limit: float | None, title: str)
     plt.close(fig)
 
 
-def plot_history(path, history: list[dict], title: str) -> None:
+def plot_history(path, history: list[dict], title: str, baseline: str = "Table 2") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -218,7 +221,7 @@ def plot_history(path, history: list[dict], title: str) -> None:
     if rejected.any():
         ax.semilogy(steps[rejected], loss[rejected], "rx", label="rejected / skipped step")
     ax.set_xlabel("step")
-    ax.set_ylabel("loss (Table 2 = 2 + torque penalty)")
+    ax.set_ylabel(f"loss ({baseline} = 2 + torque penalty)")
     ax.legend()
     ax.set_title(title)
     with atomic_path(path) as tmp:

@@ -1,6 +1,6 @@
 """What is tuned: per scheme, the tunable gains, their bounds, and their parametrisation.
 
-The positive gains (bandwidths, b0, K_p, K_f, Δ, MPC's k) move in log space, φ = log(gain); the
+The positive gains (bandwidths, b0, K_p, K_f, Δ, MPC's k, rhmpc's weights) move in log space, φ = log(gain); the
 LESO's initial state ẑ(0) (any sign) and the SMC's feedforward gain k_ff ∈ [0, 1] move in linear
 space, φ = value. Bounds are enforced by projecting φ onto [lower, upper] (in φ's space) after
 each step. Vector gains (K_p, ẑ(0)) contribute one entry per component (Kp1, Kp2; z0_1 …). MPC's
@@ -30,12 +30,14 @@ _BOUNDS = {
     "Kp": (0.05, 1e3), "Kf": (0.1, 1e4), "Delta": (0.01, 50.0),
     "omega_o": (0.2, 300.0), "omega_c": (0.2, 300.0), "b0": (0.01, 1e4),
     "z0": (-50.0, 50.0), "k_ff": (0.0, 1.0), "k_pv": (0.0, 1.0),
+    "q_theta": (1.0, 1e8), "q_dtheta": (1e-3, 1e6), "q_f": (1e-3, 1e5), "r_dtau": (1e-4, 1e3),
 }  # fmt: skip
 _LINEAR = ("z0", "k_ff", "k_pv")
 _FIELDS = {
     "mpc": ("k1", "k2"),
     "smc": ("Kp", "Kf", "Delta"),
     "ladrc": ("omega_o", "omega_c", "b0", "Kp", "Kf", "Delta", "k_ff", "z0"),
+    "rhmpc": ("q_theta", "q_dtheta", "q_f", "r_dtau"),  # the QP's weights (controllers.rhmpc)
 }
 _FIELDS["ladrc4"] = _FIELDS["ladrc"]
 _FIELDS["sp"] = _FIELDS["ladrc"] + ("k_pv",)  # the Smith predictor's output weight

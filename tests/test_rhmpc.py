@@ -1,0 +1,205 @@
+"""The receding-horizon MPC (`--scheme rhmpc`) against an independent NumPy + OSQP implementation.
+
+The NumPy side shares no code with legjax: its leg is reference_impl's KKT-system RK4, its
+Jacobians are central differences of that step (legjax: `jax.jacfwd`), and its QPs are solved by
+OSQP's C library to 1e-10 (legjax: jaxopt's BoxOSQP on a fixed, warm-started budget).
+"""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import reference_impl as ref
+
+import legjax
+from legjax.controllers import rhmpc
+
+osqp = pytest.importorskip("osqp")
+scipy_sparse = pytest.importorskip("scipy.sparse")
+
+T = 2.0  # s: 200 control intervals, from the start-up transient into tracking
+
+
+def _references(t):
+    return 0.5 + 0.8 * np.sin(t), 0.8 * np.cos(t), 50.0 * np.cos(t)
+
+
+def _jacobians(f, x, tau, eps=1e-6):
+    """Central differences of f(x (2,), τ (2,)) → (m,) with respect to x and τ."""
+    jx = np.stack([(f(x + eps * e, tau) - f(x - eps * e, tau)) / (2 * eps) for e in np.eye(2)], axis=-1)
+    jt = np.stack([(f(x, tau + eps * e) - f(x, tau - eps * e)) / (2 * eps) for e in np.eye(2)], axis=-1)
+    return jx, jt
+
+
+def numpy_qp(weights, x, plan, tau_prev, t, limit, H, Nu, interval):
+    """The QP of controllers.rhmpc's docstring, from the equations: (P, p) in u = τ_U/τ_max, with
+    the same normalisation tr P = 2 N_u."""
+    q_theta, q_dtheta, q_f, r_dtau = weights
+    n = 2 * Nu
+    move = [min(i, Nu - 1) for i in range(H)]
+    ahead = np.concatenate([plan[1:], plan[-1:]])
+    tau_bar = ahead[move]
+
+    def step(x, tau):
+        return ref.rk4(x, tau, interval)
+
+    def force(x, tau):
+        return np.array([ref.accel_and_force(x, tau)[1]])
+
+    x_bar = [x]
+    for i in range(H):
+        x_bar.append(step(x_bar[-1], tau_bar[i]))
+    x_bar = np.array(x_bar)
+    E = [np.eye(n)[2 * move[i] : 2 * move[i] + 2] for i in range(H)]
+    S, c = [np.zeros((2, n))], [np.zeros(2)]
+    rows, offsets = [], []
+    for i in range(H):
+        A, B = _jacobians(step, x_bar[i], tau_bar[i])
+        Fx, Ft = _jacobians(force, x_bar[i], tau_bar[i])
+        _, _, fd = _references(t + i * interval)
+        w = math.sqrt(q_f) * math.sin(x_bar[i, 0])
+        rows.append(w * (Fx @ S[i] + Ft @ E[i]))
+        offsets.append(w * (force(x_bar[i], tau_bar[i]) + Fx @ c[i] - Ft @ tau_bar[i] - fd))
+        S.append(A @ S[i] + B @ E[i])
+        c.append(A @ c[i] - B @ tau_bar[i])
+        th_d, dth_d, _ = _references(t + (i + 1) * interval)
+        rows += [math.sqrt(q_theta) * S[-1][:1], math.sqrt(q_dtheta) * S[-1][1:]]
+        offsets += [
+            math.sqrt(q_theta) * (x_bar[i + 1, :1] + c[-1][:1] - th_d),
+            math.sqrt(q_dtheta) * (x_bar[i + 1, 1:] + c[-1][1:] - dth_d),
+        ]
+    for j in range(Nu):
+        D = np.eye(n)[2 * j : 2 * j + 2] - (np.eye(n)[2 * j - 2 : 2 * j] if j else 0.0)
+        rows.append(math.sqrt(r_dtau) * D)
+        offsets.append(-math.sqrt(r_dtau) * tau_prev if j == 0 else np.zeros(2))
+    R, r0 = np.concatenate(rows) * limit, np.concatenate(offsets)
+    P, p = R.T @ R, R.T @ r0
+    scale = np.trace(P) / n
+    return P / scale, p / scale
+
+
+def osqp_box(P, p, iterations=200000):
+    n = p.shape[0]
+    solver = osqp.OSQP()
+    solver.setup(scipy_sparse.csc_matrix(np.triu(P)), p, scipy_sparse.identity(n, format="csc"), -np.ones(n), np.ones(n),
+                 eps_abs=1e-11, eps_rel=1e-11, max_iter=iterations, polishing=True, verbose=False)  # fmt: skip
+    result = solver.solve(raise_error=False)
+    assert result.info.status_val in (1, 2), result.info.status  # solved (or solved inaccurately)
+    return result.x
+
+
+def numpy_closed_loop(weights, d, dt, limit, H, Nu, m):
+    """The closed loop in plain NumPy with OSQP: re-plan every m steps, hold the first move."""
+    x = np.array([1.5, 0.0])
+    plan = np.zeros((Nu, 2))
+    theta1, tau_out = [], []
+    for k in range(d.shape[0]):
+        if k % m == 0:
+            P, p = numpy_qp(weights, x, plan, plan[0], k * dt, limit, H, Nu, m * dt)
+            plan = limit * np.clip(osqp_box(P, p), -1.0, 1.0).reshape(Nu, 2)
+        theta1.append(x[0])
+        tau_out.append(plan[0].copy())
+        x = ref.rk4(x, plan[0] + d[k], dt)
+    return np.array(theta1), np.array(tau_out)
+
+
+@pytest.fixture(scope="module")
+def run():
+    return legjax.run("rhmpc", disturbance="uniform", T=T, seed=3)
+
+
+def _weights(params):
+    return [float(v) for v in params.gains]
+
+
+def test_the_qps_agree_with_an_independent_construction_solved_by_osqp(run):
+    """At states along legjax's closed loop, the condensed QP built from jacfwd equals the one
+    built from finite differences of the KKT-system leg, and BoxOSQP run to convergence and OSQP's
+    C solver find the same moves."""
+    config, params, traj = run.config, run.params, run.trajectory
+    s = config.mpc_settings
+    limit = float(params.torque_limit)
+    for k in (0, 400, 1200, 1990):
+        x = np.asarray([traj.theta[k, 0], traj.dtheta[k, 0]])
+        plan = np.asarray(traj.tau[k]).reshape(1, 2).repeat(s.moves, axis=0) * np.array([[1.0], [0.9], [0.8]])
+        tau_prev = np.asarray(traj.tau[max(k - 1, 0)])
+        th, dth, fd = _references(k * config.dt + s.interval * np.arange(s.horizon + 1))
+        P, p = rhmpc.condensed_qp(params.gains, params.nominal, jnp.asarray(x), jnp.asarray(plan), jnp.asarray(tau_prev),
+                                  jnp.asarray(th), jnp.asarray(dth), jnp.asarray(fd[:-1]), params.torque_limit, s)  # fmt: skip
+        P_np, p_np = numpy_qp(_weights(params), x, plan, tau_prev, k * config.dt, limit, s.horizon, s.moves, s.interval)
+        np.testing.assert_allclose(np.asarray(P), P_np, rtol=1e-6, atol=1e-8 * np.abs(P_np).max())
+        np.testing.assert_allclose(np.asarray(p), p_np, rtol=1e-6, atol=1e-8 * np.abs(p_np).max())
+        exact = osqp_box(P_np, p_np)
+        converged = rhmpc.solve_box_qp(P, p, rhmpc.cold_start(s.moves, P.dtype), 4000)
+        np.testing.assert_allclose(np.asarray(converged.u), exact, atol=1e-6)
+
+
+def test_the_closed_loop_agrees_with_numpy_and_osqp(run):
+    """Over 2 s (200 QPs) the legjax loop, with its warm-started 25-iteration budget, follows the
+    NumPy loop whose every QP OSQP solves to 1e-10."""
+    config, params, traj = run.config, run.params, run.trajectory
+    s = config.mpc_settings
+    d = np.asarray(traj.d)
+    theta1, tau = numpy_closed_loop(
+        _weights(params), d, config.dt, float(params.torque_limit), s.horizon, s.moves, config.mpc_steps
+    )
+    np.testing.assert_allclose(np.asarray(traj.theta[:, 0]), theta1, atol=2e-4)
+    np.testing.assert_allclose(np.asarray(traj.tau), tau, atol=0.5)  # N·m, of moves up to 200
+    assert np.max(np.abs(np.asarray(traj.theta[-500:, 0]) - np.asarray(traj.theta_ref[-500:, 0]))) < 0.02  # it tracks
+
+
+@pytest.mark.parametrize("disturbance", legjax.DISTURBANCES)
+def test_torques_stay_inside_the_limit_by_construction(disturbance):
+    """Aggressive weights drive the moves onto the bounds; commanded = applied, never beyond ±150."""
+    gains = {"q_theta": 1e7, "q_dtheta": 1.0, "q_f": 1.0, "r_dtau": 1e-3}
+    run = legjax.run("rhmpc", disturbance=disturbance, T=1.0, seed=1, gains=gains, saturation=150.0)
+    tau = np.asarray(run.trajectory.tau)
+    assert np.max(np.abs(tau)) <= 150.0
+    assert np.max(np.abs(tau)) > 149.0  # the bound is reached: the test exercises it
+    np.testing.assert_array_equal(tau, np.asarray(run.trajectory.tau_applied))
+    assert not bool(run.trajectory.diverged)
+
+
+def test_the_rollout_gradient_through_the_qps_is_finite_across_the_singularity_and_matches_differences():
+    """d ISE θ1 / d(log weights) through 460 warm-started QPs (jaxopt's implicit differentiation),
+    over the first crossing of sin θ1 = 0, against central differences of the same rollout. (The
+    implicit gradient is that of the exact QP solutions: it matches the rollout's own derivative
+    as far as the fixed budget solves them.)"""
+    config, params = legjax.configure("rhmpc", disturbance="uniform", T=4.6)
+    key = jax.random.PRNGKey(0)
+
+    def ise(log_w):
+        p = params._replace(gains=rhmpc.RHMPCGains(*jnp.exp(log_w)))
+        return legjax.compute_metrics(legjax.rollout(config, p, key), config.dt)["ise_theta1"]
+
+    log_w = jnp.log(jnp.stack(list(params.gains)))
+    g = np.asarray(jax.grad(ise)(log_w))
+    assert float(legjax.rollout_metrics(config, params, key)["masked_fraction"]) > 0  # it does cross sin θ1 = 0
+    assert np.all(np.isfinite(g)) and np.all(g != 0.0)
+    h = 1e-4
+    for i, name in enumerate(rhmpc.RHMPCGains._fields):
+        e = np.zeros(4)
+        e[i] = h
+        fd = (float(ise(log_w + e)) - float(ise(log_w - e))) / (2 * h)
+        np.testing.assert_allclose(g[i], fd, rtol=2e-3, atol=1e-7, err_msg=name)
+
+
+@pytest.mark.parametrize(
+    "options,message",
+    [({"mpc_horizon": 0}, "mpc_horizon=0 must be a positive integer"),
+     ({"mpc_interval": 0.0025}, "must be a whole number (≥ 1) of steps"),
+     ({"mpc_moves": 11}, "must not exceed mpc_horizon"),
+     ({"saturation": False}, "saturation=False does not apply to scheme 'rhmpc'"),
+     ({"gains": {"q_theta": 1e4, "q_dtheta": 10.0, "q_f": -1.0, "r_dtau": 1.0}}, "gain q_f=-1.0 must be > 0")],
+)  # fmt: skip
+def test_bad_options_are_refused_naming_the_value(options, message):
+    with pytest.raises(ValueError, match=None) as err:
+        legjax.configure("rhmpc", **options) if "gains" not in options else legjax.run("rhmpc", T=0.1, **options)
+    assert message in str(err.value)
+
+
+def test_the_horizon_options_apply_only_to_rhmpc():
+    with pytest.raises(ValueError, match="mpc_horizon=5 applies only to scheme 'rhmpc'"):
+        legjax.Config("smc", mpc_horizon=5)
