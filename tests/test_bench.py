@@ -18,7 +18,8 @@ def test_quick_bench_produces_every_figure(tmp_path):
     for scheme in ("smc", "sp"):
         for name in ("rollout_s", "rollout_theta1_s", "batch_steps_per_s", "batch_compile_s", "batch_temp_mb"):
             assert f[f"{scheme}_{name}"] > 0, (scheme, name)
-    assert all(f[f"compile_{s}_s"] > 0 for s in ("mpc", "smc", "ladrc", "ladrc4", "sp"))
+    assert all(f[f"compile_{s}_s"] > 0 for s in ("mpc", "smc", "ladrc", "ladrc4", "sp", "rhmpc"))
+    assert f["rhmpc_rollout_s"] > 0 and f["rhmpc_qps"] == -(-3001 // 10)  # one QP per 10 ms of the quick bench's 3 s
     assert f["numpy_rollout_s"] > 0 and f["numpy_max_abs_dtheta1"] < 1e-9  # the peer solves the same problem
     for T in f["grad_T"]:
         assert f[f"grad_loss_T{T:g}_s"] > 0 and f[f"grad_reverse_T{T:g}_s"] > 0 and f[f"grad_reverse_T{T:g}_temp_mb"] > 0
@@ -27,7 +28,7 @@ def test_quick_bench_produces_every_figure(tmp_path):
         assert f["numba_max_abs_dtheta1"] < 1e-9 and f["numba_batch_steps_per_s"] > 0
     if report["versions"]["scipy"] is not None:
         assert f["solve_ivp_max_abs_dtheta1"] < 1e-6  # RK45, one step per dt: not the same integrator
-    assert len(report["targets"]) == 6 and all("met" in t for t in report["targets"])
+    assert len(report["targets"]) == 7 and all("met" in t for t in report["targets"])
     assert report["machine"]["cores"] >= 1 and report["dtype"] == "float64"
     # The table printed on stdout has a row per figure and a row per target.
     rows = [line for line in proc.stdout.splitlines() if line.startswith("| ")]

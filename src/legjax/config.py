@@ -161,6 +161,8 @@ class Config:
             except ImportError:
                 raise ValueError("qp_solver='qpax' needs the qpax package: pip install qpax") from None
         interval = _positive_float("mpc_interval", self.mpc_interval)
+        if self.scheme != "rhmpc":  # the default interval means nothing to another scheme, whatever dt
+            return
         ratio = interval / self.dt
         if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-9 * ratio:
             raise ValueError(f"mpc_interval={self.mpc_interval!r} must be a whole number (≥ 1) of steps dt={self.dt!r}")
