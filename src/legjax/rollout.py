@@ -5,7 +5,9 @@ Each step at t_k = k·dt does, in order:
   2. for the LADRC schemes, the outer loop: the sensor output and the delayed measurement, the
      Smith predictor's correction, the LESO input, the LADRC command u and θ1d* after the control delay;
   3. the inner controller's torque, affine in the measured force, and the exact force loop with
-     saturation (MODEL.md §2) give f_k, τ_k (commanded) and the applied torque;
+     saturation (MODEL.md §2) give f_k, τ_k (commanded) and the applied torque; rhmpc instead
+     re-plans at the first step of each control interval (a QP, `controllers.rhmpc`) and holds
+     its first move, with no force feedback;
   4. every state advances to t_{k+1}: the leg by RK4 with τ_applied + d held, the LESO, the
      sensors and the predictor's nominal leg by their own discrete updates.
 Sample k of the output therefore holds the state at t_k and the controls computed from it.
