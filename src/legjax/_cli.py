@@ -81,8 +81,8 @@ def add_force_sensor_arguments(parser, default: str | None = "ideal", default_te
     parser.add_argument("--force-bandwidth", type=float, default=None, help="bandwidth ω_f of the lowpass force sensor in rad/s (default 200)")
 
 
-_RHMPC_OPTIONS = (("horizon", "mpc_horizon", int), ("moves", "mpc_moves", int), ("interval", "mpc_interval", float),
-                  ("qp_iterations", "qp_iterations", int))  # fmt: skip
+# (argparse dest, Config field) of the rhmpc options
+_RHMPC_OPTIONS = (("horizon", "mpc_horizon"), ("moves", "mpc_moves"), ("interval", "mpc_interval"), ("qp_iterations", "qp_iterations"))
 
 
 def add_rhmpc_arguments(parser) -> None:
@@ -95,4 +95,4 @@ def add_rhmpc_arguments(parser) -> None:
 
 def rhmpc_options(args) -> dict:
     """The Config fields of the rhmpc options given on the command line."""
-    return {field: getattr(args, name) for name, field, _ in _RHMPC_OPTIONS if getattr(args, name, None) is not None}
+    return {field: getattr(args, name) for name, field in _RHMPC_OPTIONS if getattr(args, name, None) is not None}

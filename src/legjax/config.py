@@ -145,9 +145,9 @@ class Config:
     def _check_mpc(self):
         if self.scheme != "rhmpc":
             for field in ("mpc_horizon", "mpc_moves", "mpc_interval", "qp_iterations", "qp_solver"):
-                default = Config.__dataclass_fields__[field].default
-                if getattr(self, field) != default:
+                if getattr(self, field) != Config.__dataclass_fields__[field].default:
                     raise ValueError(f"{field}={getattr(self, field)!r} applies only to scheme 'rhmpc'")
+            return
         for name in ("mpc_horizon", "mpc_moves", "qp_iterations"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
@@ -160,13 +160,10 @@ class Config:
                 import qpax  # noqa: F401
             except ImportError:
                 raise ValueError("qp_solver='qpax' needs the qpax package: pip install qpax") from None
-        interval = _positive_float("mpc_interval", self.mpc_interval)
-        if self.scheme != "rhmpc":  # the default interval means nothing to another scheme, whatever dt
-            return
-        ratio = interval / self.dt
+        ratio = _positive_float("mpc_interval", self.mpc_interval) / self.dt
         if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-9 * ratio:
             raise ValueError(f"mpc_interval={self.mpc_interval!r} must be a whole number (≥ 1) of steps dt={self.dt!r}")
-        if self.scheme == "rhmpc" and not self.saturation:
+        if not self.saturation:
             raise ValueError("saturation=False does not apply to scheme 'rhmpc': its QP keeps every torque within ±torque_limit")
 
     @property

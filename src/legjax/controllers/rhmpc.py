@@ -121,8 +121,11 @@ def condensed_qp(gains: RHMPCGains, plant, x: jax.Array, plan: jax.Array, tau_pr
     x_bar = jnp.stack(x_bar)  # (H + 1, 2)
 
     A, B = jax.vmap(jax.jacfwd(lambda x, t: _predict(plant, x, t, settings.interval), argnums=(0, 1)))(x_bar[:-1], tau_bar)
-    f_bar = jax.vmap(lambda x, t: _force(plant, x, t))(x_bar[:-1], tau_bar)
-    F_x, F_tau = jax.vmap(jax.jacfwd(lambda x, t: _force(plant, x, t), argnums=(0, 1)))(x_bar[:-1], tau_bar)
+    def force_and_value(x, t):
+        f = _force(plant, x, t)
+        return f, f
+
+    (F_x, F_tau), f_bar = jax.vmap(jax.jacfwd(force_and_value, argnums=(0, 1), has_aux=True))(x_bar[:-1], tau_bar)
 
     # δx_i = S_i τ_U + c_i, with δτ_i = E_i τ_U − τ̄_i and E_i selecting move(i).
     eye = jnp.eye(n, dtype=x.dtype)
