@@ -35,7 +35,7 @@ def _parser() -> ArgumentParser:
     p.add_argument("--n", type=int, default=256, help="Monte Carlo seeds per claim study (default 256)")
     p.add_argument("--margin-n", type=int, default=32, help="seeds per delay of the delay-margin grids (default 32)")
     p.add_argument("--seed", type=int, default=0, help="seed of the single runs and of every study (default 0)")
-    p.add_argument("--chunk", type=int, default=128, help="rollouts per compiled call (default 128)")
+    p.add_argument("--chunk", type=int, default=128, help="rollouts per device per call (default 128)")
     p.add_argument("--skip-mc", action="store_true", help="reuse the studies saved in <out>/montecarlo/")
     p.add_argument("--quiet", action="store_true")
     return p

@@ -8,6 +8,11 @@ import sys
 import tempfile
 from pathlib import Path
 
+# NumPy's OpenBLAS on one thread, set before NumPy loads (here, in the xdist workers and in the
+# commands the tests start): the suite's matrices are tiny, and OpenBLAS's idle threads spin on
+# the cores the workers compile on (7 % of the CPU time of the NumPy-heavy reference tests).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 from legjax.backend import configure_xla  # noqa: E402  (before anything starts JAX's backend)
 
 configure_xla()

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from legjax.io import atomic_path, git_commit, write_csv, write_json
+from legjax.io import atomic_path, git_commit, temporaries, write_csv, write_json, writer_tag
 
 
 def _opened_mode(path) -> int:
@@ -38,8 +38,10 @@ def test_the_temporary_file_is_beside_the_output_new_and_removed_on_failure(tmp_
     (tmp_path / "out.csv").write_text("old")
     with pytest.raises(RuntimeError):
         with atomic_path(tmp_path / "out.csv") as tmp:
-            assert tmp.parent == tmp_path and re.fullmatch(r"\.out\.[0-9a-f]{8}\.csv", tmp.name), tmp.name
+            # .<stem>.<host>-<pid>-<8 hex digits><suffix>: whose it is, so a dead writer's can be told apart
+            assert tmp.parent == tmp_path and re.fullmatch(rf"\.out\.{re.escape(writer_tag())}-[0-9a-f]{{8}}\.csv", tmp.name), tmp.name
             assert tmp.is_file() and tmp.read_bytes() == b""
+            assert temporaries(tmp_path) == [tmp] == temporaries(tmp_path, writer_tag()) and temporaries(tmp_path, writer_tag(1)) == []
             tmp.write_text("half")
             raise RuntimeError("interrupted")
     assert (tmp_path / "out.csv").read_text() == "old"  # the output is whole: the old one

@@ -93,31 +93,26 @@ def test_summary_leaves_diverged_runs_out_and_counts_them():
     assert all(np.isfinite(v) for r in rows.values() for k, v in r.items() if isinstance(v, float))
 
 
-def _mc(tmp_path, name, env_extra=None):
-    env = {**os.environ, "JAX_PLATFORMS": "cpu", **(env_extra or {})}
-    out = tmp_path / name
-    cmd = [sys.executable, "-m", "legjax.mc", "--scheme", "sp", "--n", "6", "--T", "2", "--delay", "0.5,1.0",
-           "--mismatch", "0.1", "--chunk", "4", "--out", str(out), "--quiet"]  # fmt: skip
+def test_two_host_devices_give_this_process_s_one_device_result_bit_for_bit(tmp_path):
+    """Each device computes whole chunks with the one-device program, one chunk (and its own delay)
+    per device per round, so the command on two host devices gives the bits of run_study on this
+    process's one device: n = 5 in chunks of 2 (the last one partial) at two delays."""
+    suite = os.environ["XLA_FLAGS"]  # conftest's settings; the device count is the user's to set
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": f"{suite} --xla_force_host_platform_device_count=2"}
+    out = tmp_path / "two"
+    cmd = [sys.executable, "-m", "legjax.mc", "--scheme", "ladrc4", "--n", "5", "--T", "1.5", "--delay", "0.2,0.5",
+           "--mismatch", "0.1", "--chunk", "2", "--out", str(out), "--quiet"]  # fmt: skip
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
-    return out, json.loads((out / "summary.json").read_text())
-
-
-def test_sharded_over_two_host_devices_gives_the_one_device_result(tmp_path):
-    suite = os.environ["XLA_FLAGS"]  # conftest's settings; the device count is the user's to set
-    one, s1 = _mc(tmp_path, "one", {"XLA_FLAGS": f"{suite} --xla_force_host_platform_device_count=1"})
-    two, s2 = _mc(tmp_path, "two", {"XLA_FLAGS": f"{suite} --xla_force_host_platform_device_count=2"})
-    assert len(s1["devices"]) == 1 and len(s2["devices"]) == 2
-    a, b = np.load(one / "samples.npz"), np.load(two / "samples.npz")
-    assert set(a.files) == set(b.files)
-    # Per-device batches of 2 instead of 4 vectorise differently; round-off then differs in the last
-    # digits. The unmasked force metrics divide by sin θ1 ≈ 0 (|J| down to 1e-6 at the crossings),
-    # which amplifies that round-off by up to 1e6: they agree to 1e-7, everything else to 1e-10.
-    for name in a.files:
-        rtol = 1e-7 if name.endswith("_unmasked") else 1e-10
-        np.testing.assert_allclose(a[name], b[name], rtol=rtol, atol=0, err_msg=name)
+    assert len(json.loads((out / "summary.json").read_text())["devices"]) == 2
+    config, params = legjax.configure("ladrc4", T=1.5, delay=0.5)
+    here = run_study(Study(config, params, n=5, seed=0, mismatch=0.1, delays=(0.2, 0.5), chunk=2), jax.devices()[:1])
+    there = np.load(out / "samples.npz")
+    assert set(there.files) == {k for k in here if not k.startswith("band_")}
+    for name in there.files:
+        np.testing.assert_array_equal(there[name], here[name], err_msg=name)
     for name in ("summary.csv", "bands.png", "histograms.png", "delay_margin.png"):
-        assert (two / name).stat().st_size > 0
+        assert (out / name).stat().st_size > 0
 
 
 BAD = [

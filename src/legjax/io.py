@@ -5,7 +5,9 @@ import csv
 import io
 import json
 import os
+import re
 import secrets
+import socket
 import subprocess
 import zipfile
 from pathlib import Path
@@ -36,11 +38,13 @@ def atomic_path(path: str | os.PathLike):
 
 
 def _create_beside(path: Path) -> Path:
-    """A new empty file .<stem>.<8 random hex digits><suffix> in path's directory, made with
-    O_CREAT | O_EXCL (never an existing file) and mode 0o666, which the kernel masks as for open()."""
+    """A new empty file .<stem>.<writer>-<8 random hex digits><suffix> in path's directory (writer:
+    `writer_tag()`), made with O_CREAT | O_EXCL (never an existing file) and mode 0o666, which the
+    kernel masks as for open()."""
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_BINARY", 0)
+    tag = writer_tag()
     for _ in range(100):
-        tmp = path.parent / f".{path.stem}.{secrets.token_hex(4)}{path.suffix or '.tmp'}"
+        tmp = path.parent / f".{path.stem}.{tag}-{secrets.token_hex(4)}{path.suffix or '.tmp'}"
         try:
             fd = os.open(tmp, flags, 0o666)
         except FileExistsError:
@@ -48,6 +52,31 @@ def _create_beside(path: Path) -> Path:
         os.close(fd)
         return tmp
     raise FileExistsError(f"no free temporary name beside {str(path)!r}")  # pragma: no cover - 100 collisions of 32 random bits
+
+
+def writer_tag(pid: int | None = None) -> str:
+    """'<host>-<pid>': who writes a temporary file (this process, or process `pid` on this host), so
+    that the temporaries a dead process left on a shared directory can be told from a live one's."""
+    host = re.sub(r"[^A-Za-z0-9_]", "_", socket.gethostname().split(".")[0]) or "host"
+    return f"{host}-{os.getpid() if pid is None else pid}"
+
+
+_TEMPORARY = re.compile(r"^\.(?P<stem>.+)\.(?P<writer>[A-Za-z0-9_]+-\d+)-[0-9a-f]{8}(?P<suffix>\.[^.]+)$")
+
+
+def temporaries(directory: str | os.PathLike, writer: str | None = None) -> list[Path]:
+    """The temporary files `atomic_path` left in `directory` (all, or only `writer`'s), which a
+    process killed while writing never renamed: never whole outputs, always safe to delete once
+    their writer is gone."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        return []
+    found = []
+    for entry in directory.iterdir():
+        match = _TEMPORARY.match(entry.name)
+        if match and entry.is_file() and (writer is None or match["writer"] == writer):
+            found.append(entry)
+    return sorted(found)
 
 
 def check_output_path(path: str | os.PathLike, suffixes: tuple[str, ...], what: str) -> Path:

@@ -1,15 +1,23 @@
-"""`python -m legjax.mc`: Monte Carlo disturbance studies, sharded over every visible device.
+"""`python -m legjax.mc`: Monte Carlo disturbance studies, one chunk per device at a time, on one
+process or many (`legjax.cluster`, docs/scaling.md).
 
 Example: python -m legjax.mc --scheme sp --n 1024 --seed 0 --mismatch 0.2 --delay 0:3:0.25 --out mc-sp
-On a CPU the batch is sharded over one XLA host device per core (unless XLA_FLAGS sets
+On a CPU each core is one XLA host device (unless XLA_FLAGS sets
 --xla_force_host_platform_device_count itself).
+
+Writes into --out DIR: study.json (the study, first), chunks/ as the chunks finish, then
+samples.npz, summary.csv, the plots and summary.json last; chunks/ is removed once samples.npz
+holds every sample. A study that stops early keeps its finished chunks: `--resume DIR` computes
+only the rest, and gives the samples an uninterrupted run would have.
 """
 
+import json
 import shlex
 import sys
 import time
 from pathlib import Path
 
+from legjax.cluster import CLUSTER_FLAGS, add_cluster_arguments
 from legjax._cli import (
     ArgumentParser,
     UsageError,
@@ -26,6 +34,9 @@ from legjax._cli import (
 
 PROG = "python -m legjax.mc"
 OUTPUTS = ("summary.json", "summary.csv", "samples.npz", "bands.png", "histograms.png", "delay_margin.png")
+STUDY_FILE = "study.json"
+STUDY_FORMAT = "legjax-mc-study/1"
+CPU_CHUNK, ACCELERATOR_CHUNK = 128, 4096  # default rollouts per device per call (docs/scaling.md)
 
 
 def _parser() -> ArgumentParser:
@@ -34,7 +45,7 @@ def _parser() -> ArgumentParser:
     from legjax.disturbance import DISTURBANCES
 
     p = ArgumentParser(prog=PROG, description="Monte Carlo study of one control scheme over disturbances, plant mismatch and delays.")
-    p.add_argument("--scheme", required=True, choices=SCHEMES)
+    p.add_argument("--scheme", default=None, choices=SCHEMES, help="control scheme (required unless --resume)")
     p.add_argument("--n", type=int, default=256, help="rollouts per delay (default 256)")
     p.add_argument("--seed", type=int, default=0, help="study seed; sample i uses fold_in(PRNGKey(seed), i)")
     p.add_argument("--disturbance", default="uniform", choices=DISTURBANCES)
@@ -47,11 +58,19 @@ def _parser() -> ArgumentParser:
     add_rhmpc_arguments(p)
     p.add_argument("--T", type=float, default=30.0)
     p.add_argument("--dt", type=float, default=0.001)
-    p.add_argument("--chunk", type=int, default=256, help="rollouts per compiled call (default 256)")
+    p.add_argument("--chunk", type=int, default=None,
+                   help=f"rollouts per device per call, the unit of the chunk files (default {CPU_CHUNK} on a CPU, {ACCELERATOR_CHUNK} on a GPU)")
     p.add_argument("--out", default=None, help="output directory (default mc-<scheme>)")
     p.add_argument("--force", action="store_true", help="write into a non-empty --out directory")
+    p.add_argument("--resume", default=None, metavar="DIR", help="finish the study in DIR from its chunk files (options from its study.json)")
     p.add_argument("--quiet", action="store_true")
+    add_cluster_arguments(p)
     return p
+
+
+# Options that define the study (recorded in study.json, and taken from it by --resume).
+_STUDY_OPTIONS = ("scheme", "n", "seed", "disturbance", "mismatch", "delay", "predictor", "saturation", "gains", "force_sensor",
+                  "force_bandwidth", "horizon", "moves", "interval", "qp_iterations", "T", "dt", "chunk")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,82 +79,225 @@ def main(argv: list[str] | None = None) -> int:
         args = _parser().parse_args(argv)
     except UsageError as err:
         return fail(PROG, str(err))
+    from legjax import cluster
+
+    worker = cluster.in_worker()
+    if worker:
+        cluster.adopt_streams()
+    options = None
     try:
-        from legjax.studies.montecarlo import parse_grid
-
-        grid = parse_grid(args.delay) if args.delay is not None else None
-        out = Path(args.out or f"mc-{args.scheme}")
-        check_out_dir(out, args.force)
+        options = cluster.cluster_options(args)
+        if args.resume is not None:
+            given = [a.split("=")[0] for a in argv if a.startswith("--")]
+            others = [a for a in given if a not in ("--resume", "--quiet", *CLUSTER_FLAGS)]
+            if others:
+                raise ValueError(f"--resume takes the study's options from its {STUDY_FILE}; drop {others}")
+            out = Path(args.resume)
+            recorded = _read_study(out)
+            for name in _STUDY_OPTIONS:
+                setattr(args, name, recorded["options"][name])
+        elif args.scheme is None:
+            raise ValueError("the following arguments are required: --scheme (or --resume DIR)")
+        else:
+            out = Path(args.out or f"mc-{args.scheme}")
+            if options is None or options.process_id == 0:  # in a multi-process run, process 0 owns --out
+                check_out_dir(out, args.force)
+            elif not out.parent.is_dir():
+                raise ValueError(f"--out {str(out)!r}: directory {str(out.parent)!r} does not exist")
         start_jax(host_devices=cpu_count())
-        from legjax.config import validate
-        from legjax.run import configure
-        from legjax.studies.montecarlo import Study
+        if options is not None and not worker:
+            # The supervisor checks the study on the CPU (so that bad input is one line and exit 2
+            # before any process joins, and no accelerator memory is taken here), then runs the worker.
+            import jax
 
-        delay = max(grid) if grid else None
-        config, params = configure(
-            args.scheme, disturbance=args.disturbance, T=args.T, dt=args.dt, delay=delay, saturation=args.saturation,
-            predictor=args.predictor, gains=args.gains, force_sensor=args.force_sensor, force_bandwidth=args.force_bandwidth,
-            **rhmpc_options(args),
-        )  # fmt: skip
-        validate(config, params)
-        study = Study(config, params, n=args.n, seed=args.seed, mismatch=args.mismatch, delays=grid, chunk=args.chunk)
+            jax.config.update("jax_platforms", "cpu")
+            _study(args)
+            return cluster.supervise(PROG, "legjax.mc", argv, options, [out, out / "chunks"])
+        if options is not None:
+            cluster.initialize(options)
+        study = _study(args)
     except ValueError as err:
-        return fail(PROG, str(err))
-    if not args.quiet:
-        announce_float64()
-    return _run(study, out, args, argv)
+        return _fail(PROG, str(err), options is not None and worker)
+    return _guarded(study, out, args, argv, options)
+
+
+def _study(args):
+    """The Study the (checked) options describe; ValueError names a bad one."""
+    import jax
+
+    from legjax.config import validate
+    from legjax.run import configure
+    from legjax.studies.montecarlo import Study, parse_grid
+
+    grid = parse_grid(args.delay) if args.delay is not None else None
+    if args.chunk is None:
+        args.chunk = CPU_CHUNK if jax.default_backend() == "cpu" else ACCELERATOR_CHUNK
+    if isinstance(args.gains, str):
+        from legjax.io import load_gains_file
+
+        args.gains = load_gains_file(args.gains, args.scheme)  # the values, so that study.json holds them
+    config, params = configure(
+        args.scheme, disturbance=args.disturbance, T=args.T, dt=args.dt, delay=max(grid) if grid else None,
+        saturation=args.saturation, predictor=args.predictor, gains=args.gains, force_sensor=args.force_sensor,
+        force_bandwidth=args.force_bandwidth, **rhmpc_options(args),
+    )  # fmt: skip
+    validate(config, params)
+    return Study(config, params, n=args.n, seed=args.seed, mismatch=args.mismatch, delays=grid, chunk=args.chunk)
+
+
+def _read_study(out: Path) -> dict:
+    path = out / STUDY_FILE
+    if not out.is_dir():
+        raise ValueError(f"--resume {str(out)!r} is not a directory")
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"--resume {str(out)!r} holds no readable {STUDY_FILE}: {err}") from None
+    if not isinstance(data, dict) or data.get("format") != STUDY_FORMAT or not isinstance(data.get("options"), dict):
+        raise ValueError(f"--resume {str(out)!r} is not a legjax.mc study ({STUDY_FILE} has another format)")
+    if (out / "summary.json").is_file():
+        raise ValueError(f"--resume {str(out)!r}: the study there is finished (summary.json); nothing to resume")
+    missing = [name for name in _STUDY_OPTIONS if name not in data["options"]]
+    if missing:
+        raise ValueError(f"--resume {str(out)!r}: {STUDY_FILE} lacks the options {missing}")
+    return data
+
+
+def _fail(prog: str, message: str, in_cluster_worker: bool) -> int:
+    code = fail(prog, message)
+    if in_cluster_worker:
+        from legjax import cluster
+
+        cluster.leave(code)  # not JAX's shutdown barrier: the others stop on this one's silence
+    return code
+
+
+def _guarded(study, out: Path, args, argv, options) -> int:
+    from legjax import cluster
+
+    try:
+        return _run(study, out, args, argv)
+    except ValueError as err:  # another process's study, or a --out it cannot see
+        return _fail(PROG, str(err), options is not None)
+    except cluster.ClusterError as err:
+        print(f"{PROG}: error: {options.describe() if options else 'this process'}: {err}", file=sys.stderr, flush=True)
+        cluster.leave(1)
+    except KeyboardInterrupt:
+        done = len(list((out / "chunks").glob("chunk-*.npz"))) if (out / "chunks").is_dir() else 0
+        print(f"{PROG}: interrupted with {done} chunk(s) on disk; continue with --resume {out}", file=sys.stderr, flush=True)
+        if options is not None:
+            cluster.leave(130)
+        return 130
 
 
 def _run(study, out: Path, args, argv) -> int:
     import jax
     import numpy as np
 
+    from legjax import cluster
     from legjax.config import PAPER_NAMES
-    from legjax.io import save_npz, write_csv, write_json
+    from legjax.io import save_npz, temporaries, write_csv, write_json
     from legjax.studies import plots
-    from legjax.studies.montecarlo import run_study, summarise
+    from legjax.studies.montecarlo import assemble, fingerprint, run_chunks, study_chunks, study_delays, summarise
+    from legjax.studies.store import ChunkStore
 
-    devices = jax.devices()
-    total = study.n * (len(study.delays) if study.delays else 1)
-    quiet = args.quiet
-    if not quiet:
-        print(f"legjax.mc: {study.config.scheme}, {total} rollouts of {study.config.T:g} s in chunks of {study.chunk} "
-              f"over {len(devices)} device(s) ({devices[0].platform})", file=sys.stderr, flush=True)  # fmt: skip
-    started = time.perf_counter()
-
-    def progress(done, n_chunks):
-        if not quiet:
-            bar = "#" * round(20 * done / n_chunks)
-            print(f"[{bar:<20}] chunk {done}/{n_chunks}, {time.perf_counter() - started:.0f} s", file=sys.stderr, flush=True)
-
-    samples = run_study(study, devices, progress)
-    elapsed = time.perf_counter() - started
-    rows = summarise(samples)
-    out.mkdir(exist_ok=True)
-    for name in OUTPUTS:
-        (out / name).unlink(missing_ok=True)
+    me, processes = cluster.process_index(), cluster.process_count()
+    quiet = args.quiet or me != 0
+    stamp = fingerprint(study)
+    store = ChunkStore(out, stamp)
+    chunks = study_chunks(study)
     command = " ".join([PROG] + [shlex.quote(a) for a in argv])
-    write_json(out / "summary.json", {
-        "scheme": study.config.scheme, "n": study.n, "seed": study.seed, "mismatch": study.mismatch,
-        "delays": list(study.delays) if study.delays else [float(study.params.sensor_delay)],
-        "disturbance": study.config.disturbance, "command": command, "devices": [str(d) for d in devices],
-        "elapsed_s": elapsed, "summary": rows,
-    })  # fmt: skip
-    write_csv(out / "summary.csv", rows)
+    if me == 0:
+        if args.resume is not None:
+            recorded = _read_study(out)
+            if recorded.get("fingerprint") != stamp:
+                raise ValueError(f"--resume {str(out)!r}: this legjax computes another study from its options "
+                                 f"(fingerprint {stamp}, {STUDY_FILE} says {recorded.get('fingerprint')}); start a new study")  # fmt: skip
+            for path in temporaries(out) + store.remove_temporaries():  # left by a writer killed mid-write
+                path.unlink(missing_ok=True)
+        else:
+            out.mkdir(exist_ok=True)
+            for name in OUTPUTS:
+                (out / name).unlink(missing_ok=True)
+            store.remove()
+            write_json(out / STUDY_FILE, {"format": STUDY_FORMAT, "fingerprint": stamp, "command": command,
+                                          "options": {name: getattr(args, name) for name in _STUDY_OPTIONS}})  # fmt: skip
+    cluster.barrier("legjax.mc: study.json written")
+    if me != 0:
+        _check_same_study(out, stamp, me)
+    finished = cluster.broadcast(store.finished(chunks) if me == 0 else np.zeros(len(chunks), dtype=bool))
+    todo = [c for c, f in zip(chunks, finished) if not f]
+    mine = todo[me::processes]
+    devices = jax.local_devices()
+    rollouts = sum(c.stop - c.start for c in todo)
+    if not quiet:
+        announce_float64()
+        where = f"{len(jax.devices())} device(s) in {processes} processes" if processes > 1 else f"{len(devices)} device(s)"
+        resumed = f", {len(chunks) - len(todo)} already on disk" if len(todo) < len(chunks) else ""
+        print(f"legjax.mc: {study.config.scheme}, {rollouts}/{study.n * len(study_delays(study))} rollouts of "
+              f"{study.config.T:g} s to run in {len(chunks)} chunks of {study.chunk}{resumed}, over {where} ({devices[0].platform})",
+              file=sys.stderr, flush=True)  # fmt: skip
+    started = time.perf_counter()
+    count = [0]
+
+    def done(chunk, metrics):
+        store.write(chunk, metrics)
+        count[0] += 1
+        if not quiet:
+            bar = "#" * round(20 * count[0] / len(mine))
+            share = f" of process 0 ({len(todo)} over {processes} processes)" if processes > 1 else ""
+            print(f"[{bar:<20}] chunk {count[0]}/{len(mine)}{share}, {time.perf_counter() - started:.0f} s", file=sys.stderr, flush=True)
+
+    run_chunks(study, mine, devices, done)
+    elapsed = time.perf_counter() - started
+    cluster.barrier("legjax.mc: every chunk written")
+    if me != 0:
+        return 0
+    results = {}
+    for c in chunks:
+        metrics = store.read(c)
+        if metrics is None:
+            raise ValueError(f"chunk {c.name} is missing from {store.directory} after every process finished; "
+                             f"continue with --resume {out}")  # fmt: skip
+        results[c.number] = metrics
+    samples = assemble(study, results)
+    rows = summarise(samples)
     save_npz(out / "samples.npz", {k: v for k, v in samples.items() if not k.startswith("band_")})
+    write_csv(out / "summary.csv", rows)
     title = f"{PAPER_NAMES[study.config.scheme]}, {study.config.disturbance} disturbance"
     plots.plot_bands(out / "bands.png", samples, study.config.dt, title)
     plots.plot_histograms(out / "histograms.png", samples, title)
     if study.delays and len(study.delays) > 1:
         plots.plot_delay_margin(out / "delay_margin.png", {study.config.scheme: plots.margin_curve(samples)}, title)
+    write_json(out / "summary.json", {
+        "scheme": study.config.scheme, "n": study.n, "seed": study.seed, "mismatch": study.mismatch,
+        "delays": list(study.delays) if study.delays else [float(study.params.sensor_delay)],
+        "disturbance": study.config.disturbance, "chunk": study.chunk, "fingerprint": stamp, "command": command,
+        "processes": processes, "devices": [str(d) for d in jax.devices()], "resumed_chunks": len(chunks) - len(todo),
+        "elapsed_s": elapsed, "summary": rows,
+    })  # fmt: skip: the last file written; its presence means the study is finished
+    store.remove()
     for D in np.unique(samples["delay"]):
         at = {r["metric"]: r for r in rows if r["delay"] == D}
         ise = at["ise_theta1"]
         med = "n/a" if ise["p50"] is None else f"{ise['p50']:.4g}"
         print(f"delay {D:g} s: diverged {100 * ise['divergence_rate']:.1f} % of {ise['n']}, median ISE_θ1 {med}")
-    if not quiet:
-        print(f"legjax.mc: {total} rollouts in {elapsed:.1f} s; wrote {out}/", file=sys.stderr)
+    if not args.quiet:
+        print(f"legjax.mc: {rollouts} rollouts in {elapsed:.1f} s; wrote {out}/", file=sys.stderr)
     return 0
+
+
+def _check_same_study(out: Path, stamp: str, me: int) -> None:
+    """On process me > 0: process 0's study.json must be visible here and name the same study."""
+    path = out / STUDY_FILE
+    try:
+        recorded = json.loads(path.read_text())
+    except (OSError, ValueError):
+        raise ValueError(f"process {me} does not see process 0's {path}: every process must see the same --out "
+                         "directory (a shared filesystem)") from None  # fmt: skip
+    if recorded.get("fingerprint") != stamp:
+        raise ValueError(f"process {me} was given another study than process 0 (fingerprint {stamp}, process 0's "
+                         f"{recorded.get('fingerprint')}): every process must run the same command")  # fmt: skip
 
 
 if __name__ == "__main__":

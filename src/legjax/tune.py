@@ -73,6 +73,9 @@ def _parser() -> ArgumentParser:
     p.add_argument("--force", action="store_true", help="write into a non-empty --out directory")
     p.add_argument("--resume", default=None, metavar="DIR", help="continue the interrupted run in DIR")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    from legjax.cluster import add_cluster_arguments
+
+    add_cluster_arguments(p)  # the population's scoring and refinement, shared out over the processes
     return p
 
 
@@ -207,9 +210,16 @@ def main(argv: list[str] | None = None) -> int:
         args = _parser().parse_args(argv)
     except UsageError as err:
         return fail(PROG, str(err))
+    from legjax import cluster
+
+    worker = cluster.in_worker()
+    if worker:
+        cluster.adopt_streams()
+    multi = None
     try:
+        multi = cluster.cluster_options(args)
         if args.resume is not None:
-            others = [a for a in argv if a.startswith("--") and a.split("=")[0] not in ("--resume", "--quiet")]
+            others = [a for a in argv if a.startswith("--") and a.split("=")[0] not in ("--resume", "--quiet", *cluster.CLUSTER_FLAGS)]
             if others:
                 raise ValueError(f"--resume takes the run's options from its run.json; drop {others}")
             out = Path(args.resume)
@@ -221,24 +231,74 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError("the following arguments are required: --scheme (or --resume DIR)")
             options = _options_from_args(args)
             out = Path(args.out or f"tune-{options.scheme}")
-            check_out_dir(out, args.force)
+            if multi is None or multi.process_id == 0:  # in a multi-process run, process 0 owns --out
+                check_out_dir(out, args.force)
             run_id = uuid.uuid4().hex
         start_jax()
         from legjax.tuning import Tuner
 
+        if multi is not None and not worker:
+            # The supervisor checks the options on the CPU (bad input: one line, exit 2, before any
+            # process joins), then runs this process's worker (legjax.cluster).
+            import jax
+
+            jax.config.update("jax_platforms", "cpu")
+            Tuner(options)
+            return cluster.supervise(PROG, "legjax.tune", argv, multi, [out])
+        if multi is not None:
+            cluster.initialize(multi)
         tuner = Tuner(options)  # checks every option and the bounds before anything compiles
     except ValueError as err:
-        return fail(PROG, str(err))
+        return _failed(fail(PROG, str(err)), multi is not None and worker)
+    if cluster.process_index() != 0:
+        return _population_share(tuner)
     say = _Say(args.quiet, tuner.notes)
     try:
         return _run(tuner, out, run_id, resume=args.resume is not None, force=args.force, say=say, argv=argv)
     except ValueError as err:  # found at the start of the search (every starting point diverges)
-        return fail(PROG, str(err))
+        return _failed(fail(PROG, str(err)), multi is not None)
+    except cluster.ClusterError as err:
+        print(f"{PROG}: error: {multi.describe() if multi else 'this process'}: {err}", file=sys.stderr, flush=True)
+        return _failed(1, True)
     except KeyboardInterrupt:  # outside the steps (set-up, the held-out evaluation): nothing to save
         resumable = (out / "run.json").is_file()
         hint = f"; continue with --resume {out}" if resumable else ""
         print(f"{PROG}: interrupted before the run finished{hint}", file=sys.stderr)
         return 130
+
+
+def _failed(code: int, in_cluster: bool) -> int:
+    """code; a failed worker of a multi-process run leaves at once (not through JAX's shutdown
+    barrier, which would wait for the others: they stop when its heartbeats do)."""
+    if in_cluster:
+        from legjax import cluster
+
+        cluster.leave(code)
+    return code
+
+
+def _population_share(tuner) -> int:
+    """A process other than 0: score and refine its blocks of the population with process 0, then
+    end (process 0 runs the descent and writes every file). Process 0 first says whether this run
+    searches a population at all (a resumed run past its start does not)."""
+    from legjax import cluster
+
+    try:
+        if bool(cluster.broadcast(np.zeros((), dtype=bool))):
+            tuner.initial()
+    except ValueError:  # every start diverges: process 0 says so
+        cluster.leave(2)
+    except cluster.ClusterError as err:
+        print(f"{PROG}: error: {err}", file=sys.stderr, flush=True)
+        cluster.leave(1)
+    return 0
+
+
+def _searches_population(tuner, searches: bool) -> None:
+    """Process 0 tells the others whether they take part in a population search now."""
+    from legjax import cluster
+
+    cluster.broadcast(np.asarray(searches and tuner.options.starts > 1))
 
 
 def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, say: _Say, argv: list[str]) -> int:
@@ -256,6 +316,7 @@ def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, say: _Say,
         state_json, opt_state, warnings = checkpoint.load_latest(out, run_id, tuner.opt_template)
         for w in warnings:
             say(f"legjax.tune: {w}", always=True)
+        _searches_population(tuner, state_json is None)
         if state_json is None:
             say("legjax.tune: no loadable checkpoint; starting from the first step")
             state, opt_state = tuner.initial(say)
@@ -273,6 +334,7 @@ def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, say: _Say,
                 path.unlink(missing_ok=True)
         command = " ".join(["python -m legjax.tune"] + [shlex.quote(a) for a in argv])
         write_json(out / "run.json", {"format": RUN_FORMAT, "run_id": run_id, "command": command, "options": _options_to_json(options)})
+        _searches_population(tuner, True)
         try:
             state, opt_state = tuner.initial(say)
         except ValueError:  # nothing was tuned: leave the directory as it was, reusable without --force

@@ -103,8 +103,10 @@ def versions() -> dict:
 
 
 def _sharded_ise(config, params, n_devices: int):
-    """jit(vmap) of ISE θ1 over PRNG keys, the batch sharded over the devices, as `legjax.studies`
-    runs a Monte Carlo study (metrics folded in the scan, no trajectory kept)."""
+    """jit(vmap) of ISE θ1 over PRNG keys, the batch sharded over the devices (metrics folded in the
+    scan, no trajectory kept). `legjax.mc` gives each device whole chunks of its own instead, so that
+    a sample's bits do not depend on the device count; its throughput over device and process
+    layouts is `python -m legjax.bench.scaling`'s (docs/scaling.md)."""
     def ise(key):
         return legjax.rollout_metrics(config, params, key)["ise_theta1"]
 

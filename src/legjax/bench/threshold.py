@@ -1,9 +1,9 @@
 """`python -m legjax.bench.threshold`: how XLA:CPU's loop-hoisting threshold moves every figure.
 
 legjax.backend sets `xla_cpu_small_while_loop_byte_threshold` (XLA's default is 1024 bytes). This
-measures one rollout of smc and sp, 1024 rollouts of each (sharded over the cores, as
-`legjax.mc` runs them) and the sp tuning gradient in both modes, for each threshold in a fresh
-process (XLA reads its flags once), and prints a table. Medians of repeats after compilation.
+measures one rollout of smc and sp, 1024 rollouts of each (sharded over the cores) and the sp
+tuning gradient in both modes, for each threshold in a fresh process (XLA reads its flags once),
+and prints a table. Medians of repeats after compilation.
 
     python -m legjax.bench.threshold [--thresholds 1024,1e6,1e8,1e9,1e10,1e12] [--json FILE]
 """

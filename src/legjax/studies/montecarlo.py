@@ -1,15 +1,24 @@
-"""Monte Carlo disturbance studies: one jitted, vmapped call per chunk, the batch sharded over devices.
+"""Monte Carlo disturbance studies: chunks of rollouts, one per device per jitted, vmapped call.
 
 Sample i of a study draws its disturbance from `fold_in(PRNGKey(seed), i)` and, with a mismatch m,
 scales each p_j of the *true* plant by an independent U(1 − m, 1 + m) factor drawn from
 `fold_in(that key, PLANT_STREAM)` (the disturbance draws from `fold_in(that key, DISTURBANCE_STREAM)`,
 so the two never share bits); the controllers keep the nominal p. With a delay grid every sample runs at
 every delay (the same draws at each delay, so the delay is the only thing that changes).
+
+The work is cut into chunks of `Study.chunk` samples at one delay (`study_chunks`), a layout set by
+the study alone. Each chunk is one device's batch of exactly that many rows, so sample i's metrics
+are a function of (study, i): the same bits whether one device, eight, or several processes
+(`legjax.cluster`) compute the study, and whether it ran at once or was resumed from its chunk
+files (`legjax.studies.store`).
 """
 
 import dataclasses
+import functools
+import hashlib
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -18,7 +27,6 @@ import numpy as np
 from legjax.config import Config, Params
 from legjax.disturbance import DELAY_STREAM, PLANT_STREAM
 from legjax.metrics import rollout_metrics
-from legjax.sharding import sharded_vmap
 
 # e_θ1(t) and e_f(t) are kept on a coarser grid for the percentile bands (every BAND_STRIDE steps).
 BAND_STRIDE = 100
@@ -33,7 +41,7 @@ class Study:
     seed: int = 0
     mismatch: float = 0.0
     delays: tuple[float, ...] | None = None  # sensor delay grid (s); None keeps params.sensor_delay
-    chunk: int = 256
+    chunk: int = 128  # rollouts per device per call: the unit of work and of the chunk files (see Chunk)
     t_settle: float | None = None  # also report metrics over t ≥ t_settle (metrics.compute_metrics)
 
     def __post_init__(self):
@@ -80,12 +88,16 @@ def parse_grid(text: str) -> tuple[float, ...]:
 
 def sample_inputs(study: Study, indices: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(disturbance keys, true-plant p) for sample indices."""
-    base = jax.random.PRNGKey(study.seed)
+    return _sample_inputs(jnp.asarray(study.seed, dtype=jnp.uint32), jnp.asarray(indices), study.params.plant.p, float(study.mismatch))
+
+
+@functools.partial(jax.jit, static_argnums=3)  # jitted: a study draws once per chunk
+def _sample_inputs(seed, indices, p0, mismatch: float):
+    base = jax.random.PRNGKey(seed)
     keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(indices)
-    p0 = study.params.plant.p
-    if study.mismatch == 0.0:
+    if mismatch == 0.0:
         return keys, jnp.broadcast_to(p0, (indices.shape[0], p0.shape[0]))
-    return keys, perturbed_plants(keys, p0, study.mismatch)
+    return keys, perturbed_plants(keys, p0, mismatch)
 
 
 def perturbed_delays(keys: jax.Array, delay: float, m: float) -> jax.Array:
@@ -130,53 +142,129 @@ def _one(config: Config, params: Params, key: jax.Array, p_true: jax.Array, dela
     return rollout_metrics(config, params, key, t_settle=t_settle, band_stride=BAND_STRIDE)
 
 
-def make_batch_fn(study: Study, devices=None) -> Callable:
-    """A jitted (keys, p_true, delay) ↦ metrics over a batch, sharded along its first axis over
-    `devices` (default: every visible device; `legjax.sharding.sharded_vmap`).
+class Chunk(NamedTuple):
+    """One unit of a study's work: samples [start, stop) at delay grid entry `delay_index`, which
+    one device computes as a single batch of `Study.chunk` rows (the last chunk of a delay padded)."""
 
-    The delay is one scalar for the whole batch (replicated), not one per rollout: a batched delay
-    would turn each delay-line read into a gather with per-rollout indices, which the SPMD
-    partitioner does not split along the batch (a 256-rollout sp chunk on two host devices took
-    11 s instead of 0.5 s; docs/performance.md)."""
+    number: int  # position in `study_chunks(study)`
+    delay_index: int
+    start: int
+    stop: int
+
+    @property
+    def name(self) -> str:
+        """The chunk's key, from its global sample indices (`legjax.studies.store`)."""
+        return f"d{self.delay_index:03d}-{self.start:09d}-{self.stop:09d}"
+
+
+def study_delays(study: Study) -> tuple[float, ...]:
+    return study.delays if study.delays is not None else (float(study.params.sensor_delay),)
+
+
+def study_chunks(study: Study) -> list[Chunk]:
+    """Every chunk of the study, delay by delay: its layout depends on n, the delays and
+    `study.chunk` only, never on the devices or processes that compute it."""
+    per_delay = -(-study.n // study.chunk)
+    return [Chunk(j * per_delay + c, j, c * study.chunk, min((c + 1) * study.chunk, study.n))
+            for j in range(len(study_delays(study))) for c in range(per_delay)]  # fmt: skip
+
+
+def make_chunk_fn(study: Study) -> Callable:
+    """A jitted (keys, p_true, delay) ↦ metrics of one chunk: a vmap over its `study.chunk` rows
+    at one delay, compiled as a one-device program for whichever device its inputs are on.
+
+    Every chunk is this same program on a batch of the same shape, whichever device or process runs
+    it, so a sample's bits do not depend on how many take part. (A batch sharded over a mesh is
+    not: XLA compiles an SPMD program for a mesh of 2 or more devices, whose round-off differs
+    from the one-device program's in the last digits for blocks of up to 4 rows; docs/scaling.md.)
+    The delay is one scalar per chunk, not one per rollout: a batched delay turns each delay-line
+    read into a gather with per-rollout indices (11 s instead of 0.5 s for a 256-rollout sp chunk
+    sharded over 2 devices; docs/performance.md)."""
     def one(key, p_true, delay):
         return _one(study.config, study.params, key, p_true, delay, study.t_settle)
 
-    return sharded_vmap(one, in_axes=(0, 0, None), devices=devices)
+    return jax.jit(jax.vmap(one, in_axes=(0, 0, None)))
+
+
+def run_chunks(study: Study, chunks: Sequence[Chunk], devices=None,
+               done: Callable[[Chunk, dict[str, np.ndarray]], None] | None = None) -> dict[int, dict[str, np.ndarray]]:
+    """Compute `chunks`, one per device at a time, and return {chunk.number: metrics}.
+
+    Each round dispatches one chunk to each device (JAX runs them concurrently) and then collects
+    them in order; done(chunk, metrics) is called as each is collected (to store it, to report
+    progress). The first round compiles the chunk program once for each device.
+    """
+    devices = list(devices if devices is not None else jax.local_devices())
+    if not devices:
+        raise ValueError("run_chunks needs at least one device")
+    fn = make_chunk_fn(study)
+    delays = study_delays(study)
+    results = {}
+    for r in range(0, len(chunks), len(devices)):
+        batch = list(chunks[r : r + len(devices)])
+        pending = []
+        for c, device in zip(batch, devices):
+            keys, p_true = sample_inputs(study, jnp.asarray(_padded_rows(c, study.chunk)))
+            args = jax.device_put((keys, p_true, jnp.asarray(delays[c.delay_index], dtype=p_true.dtype)), device)
+            pending.append(fn(*args))
+        for c, out in zip(batch, pending):
+            metrics = {name: np.asarray(value)[: c.stop - c.start] for name, value in out.items()}
+            results[c.number] = metrics
+            if done is not None:
+                done(c, metrics)
+    return results
+
+
+def _padded_rows(chunk: Chunk, size: int) -> np.ndarray:
+    rows = np.arange(chunk.start, chunk.stop)
+    return np.concatenate([rows, np.full(size - rows.shape[0], rows[-1])]) if rows.shape[0] < size else rows
+
+
+def assemble(study: Study, results: dict[int, dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """The study's samples from every chunk's metrics: each metric as one array of length
+    n·len(delays), every index at the first delay, then the next, with each sample's index, delay,
+    PRNG key and true p."""
+    chunks = study_chunks(study)
+    missing = [c.name for c in chunks if c.number not in results]
+    if missing:
+        raise ValueError(f"{len(missing)} of the study's {len(chunks)} chunks are missing (first: {missing[0]})")
+    pieces = [results[c.number] for c in chunks]
+    samples = {k: np.concatenate([piece[k] for piece in pieces]) for k in pieces[0]}
+    delays = study_delays(study)
+    samples["index"] = np.tile(np.arange(study.n), len(delays))
+    samples["delay"] = np.repeat(np.asarray(delays, dtype=np.float64), study.n)
+    keys, p_true = sample_inputs(study, jnp.asarray(np.arange(study.n)))
+    samples["key"] = np.tile(np.asarray(keys), (len(delays), 1))  # raw uint32 PRNG keys
+    samples["p_true"] = np.tile(np.asarray(p_true), (len(delays), 1))
+    return samples
 
 
 def run_study(study: Study, devices=None, progress: Callable[[int, int], None] | None = None) -> dict[str, np.ndarray]:
-    """Every sample's metrics (and its delay and index), as NumPy arrays of length n·len(delays).
+    """Every sample's metrics (and its delay and index), as NumPy arrays of length n·len(delays),
+    computed in this process over `devices` (default: every local device), one chunk per device
+    at a time. progress(done, total) counts chunks."""
+    chunks = study_chunks(study)
+    count = iter(range(1, len(chunks) + 1))
 
-    The batch axis is sharded over `devices` (default: every visible device) on a 1-D mesh; chunks
-    of `study.chunk` rollouts (rounded up to a multiple of the device count) bound the memory.
-    """
-    devices = list(devices if devices is not None else jax.devices())
-    fn = make_batch_fn(study, devices)
-    delays = study.delays if study.delays is not None else (float(study.params.sensor_delay),)
-    index = np.tile(np.arange(study.n), len(delays))
-    delay = np.repeat(np.asarray(delays, dtype=np.float64), study.n)
-    chunk = -(-min(study.chunk, study.n) // len(devices)) * len(devices)
-    pieces = []
-    per_delay = -(-study.n // chunk)
-    n_chunks = per_delay * len(delays)
-    for j, D in enumerate(delays):  # samples in order: every index at the first delay, then the next
-        for c in range(per_delay):
-            sel = np.arange(c * chunk, min((c + 1) * chunk, study.n))
-            pad = chunk - sel.shape[0]
-            padded = np.concatenate([sel, np.full(pad, sel[-1])]) if pad else sel
-            keys, p_true = sample_inputs(study, jnp.asarray(padded))
-            out = fn(keys, p_true, jnp.asarray(D))
-            out = jax.tree_util.tree_map(lambda a: np.asarray(a)[: sel.shape[0]], out)
-            pieces.append(out)
-            if progress is not None:
-                progress(j * per_delay + c + 1, n_chunks)
-    result = {k: np.concatenate([p[k] for p in pieces]) for k in pieces[0]}
-    result["index"] = index
-    result["delay"] = delay
-    keys, p_true = sample_inputs(study, jnp.asarray(np.arange(study.n)))
-    result["key"] = np.tile(np.asarray(keys), (len(delays), 1))  # raw uint32 PRNG keys
-    result["p_true"] = np.tile(np.asarray(p_true), (len(delays), 1))
-    return result
+    def done(chunk, metrics):
+        if progress is not None:
+            progress(next(count), len(chunks))
+
+    return assemble(study, run_chunks(study, chunks, devices if devices is not None else jax.local_devices(), done))
+
+
+def fingerprint(study: Study) -> str:
+    """A hash of everything that sets a study's samples: its Config, every parameter leaf (bit for
+    bit), n, seed, mismatch, delays, chunk, t_settle, the band stride and the float width. Two
+    processes, or a study and its resumption, compute the same samples iff their fingerprints match."""
+    leaves = [np.asarray(leaf) for leaf in jax.tree_util.tree_leaves(study.params)]
+    h = hashlib.sha256()
+    h.update(repr((study.config, study.n, study.seed, study.mismatch, study.delays, study.chunk, study.t_settle,
+                   BAND_STRIDE, bool(jax.config.jax_enable_x64))).encode())  # fmt: skip
+    for leaf in leaves:
+        h.update(f"{leaf.dtype.str}{leaf.shape}".encode())
+        h.update(np.ascontiguousarray(leaf).tobytes())
+    return h.hexdigest()[:16]
 
 
 SCALAR_SKIP = ("band_e_theta1", "band_e_f", "index", "delay", "key", "p_true")

@@ -42,7 +42,7 @@ from legjax.tuning.objective import (
     make_objective,
     normalisers_of,
 )
-from legjax.tuning.population import population_search, sample_starts, typical_normalisers
+from legjax.tuning.population import population_search, sample_starts, shared_rows, typical_normalisers
 from legjax.tuning.space import TuningSpace, check_start_inside, make_space
 
 
@@ -372,7 +372,7 @@ class Tuner:
         if o.starts > 1:
             objective = self.objective(first)
             phis = sample_starts(self.space, phi, o.starts, o.spread, o.population_seed)
-            aux = objective.losses(jnp.asarray(phis))
+            aux = shared_rows(objective.losses, phis)  # in a multi-process run, each process scores a block
             if table2_diverges:
                 norm = typical_normalisers(aux)
                 if norm is None:

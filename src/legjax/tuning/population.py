@@ -12,6 +12,12 @@ vmapped, jitted call per stage, so that the gradient descent starts in the best 
 4. Hand the best refined point to the tuner's stages.
 
 Deterministic: the draw comes from `numpy.random.default_rng((seed, 0x5EED))`.
+
+In a multi-process run (`legjax.cluster`) steps 2 and 3 are shared out: each process scores an
+equal block of the starting points and refines an equal block of the kept ones, and every process
+then holds every score (`cluster.allgather`), so all choose the same point. The blocks are smaller
+than one process's whole batch, so the scores agree with a one-process run to round-off (≈1e-12),
+not bit for bit.
 """
 
 import math
@@ -22,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from legjax import cluster
 from legjax.io import json_safe
 from legjax.tuning.objective import Normalisers
 from legjax.tuning.space import TuningSpace
@@ -63,7 +70,7 @@ def population_search(objective, space: TuningSpace, phis: np.ndarray, *, keep: 
     evaluated with this objective."""
     say = progress or (lambda text: None)
     starts = phis.shape[0]
-    scores = _score(objective.losses(jnp.asarray(phis)) if aux is None else aux)
+    scores = _score(shared_rows(objective.losses, phis) if aux is None else aux)
     if not np.any(np.isfinite(scores)):
         raise ValueError(f"every one of the {starts} starting points diverges on the training batch; "
                          "narrow --spread or check the options")  # fmt: skip
@@ -71,11 +78,28 @@ def population_search(objective, space: TuningSpace, phis: np.ndarray, *, keep: 
     order = order[np.isfinite(scores[order])]
     say(f"legjax.tune: population of {starts}: losses {np.nanmin(scores):.4g} (best) … {np.median(scores[np.isfinite(scores)]):.4g} "
         f"(median of the finite); refining the best {len(order)} for {steps} steps")  # fmt: skip
+    best_phi, best = shared_rows(lambda rows: _refine(objective, space, rows, steps=steps, lr=lr, clip=clip), phis[order])
+    best_phi = np.asarray(best_phi)
+    winner = int(np.argmin(best))
+    record = {
+        "starts": starts, "keep": len(order), "steps": steps, "spread": spread,
+        "start_losses": json_safe(scores.tolist()), "kept": [int(i) for i in order],
+        "refined_losses": json_safe(best.tolist()), "chosen": int(order[winner]),
+        "table2_loss": json_safe(float(scores[0])), "chosen_loss": float(best[winner]),
+    }  # fmt: skip
+    say(f"legjax.tune: refined losses {', '.join(f'{v:.4g}' for v in best)}; continuing from start {order[winner]} "
+        f"(Table 2 scored {scores[0]:.4g})")  # fmt: skip
+    return best_phi[winner], record
+
+
+def _refine(objective, space: TuningSpace, phis, *, steps: int, lr: float, clip: float) -> tuple[np.ndarray, np.ndarray]:
+    """`steps` Adam steps from each row of phis, all rows as one vmapped gradient; each row's best
+    point and its score (+inf where it never scored a finite loss without divergence)."""
     optimizer = optax.chain(optax.clip_by_global_norm(clip), optax.adam(optax.cosine_decay_schedule(lr, max(steps, 1), alpha=0.1)))
-    phi = jnp.asarray(phis[order])
+    phi = jnp.asarray(phis)
     opt_state = jax.vmap(optimizer.init)(phi)
     update = jax.jit(jax.vmap(optimizer.update))
-    best_phi, best = phi, _score({"loss": np.full(len(order), np.inf), "diverged": np.zeros(len(order))})
+    best_phi, best = phi, np.full(phi.shape[0], np.inf)
     for _ in range(steps):
         grad, aux = objective.gradients(phi)
         score = _score(aux)
@@ -88,15 +112,18 @@ def population_search(objective, space: TuningSpace, phis: np.ndarray, *, keep: 
         phi = jnp.where(ok, space.project(phi + updates), best_phi)  # a diverging member goes back to its best point
     final = _score(objective.losses(phi))
     improved = final < best
-    best_phi = np.asarray(jnp.where(jnp.asarray(improved)[:, None], phi, best_phi))
-    best = np.where(improved, final, best)
-    winner = int(np.argmin(best))
-    record = {
-        "starts": starts, "keep": len(order), "steps": steps, "spread": spread,
-        "start_losses": json_safe(scores.tolist()), "kept": [int(i) for i in order],
-        "refined_losses": json_safe(best.tolist()), "chosen": int(order[winner]),
-        "table2_loss": json_safe(float(scores[0])), "chosen_loss": float(best[winner]),
-    }  # fmt: skip
-    say(f"legjax.tune: refined losses {', '.join(f'{v:.4g}' for v in best)}; continuing from start {order[winner]} "
-        f"(Table 2 scored {scores[0]:.4g})")  # fmt: skip
-    return best_phi[winner], record
+    return np.asarray(jnp.where(jnp.asarray(improved)[:, None], phi, best_phi)), np.where(improved, final, best)
+
+
+def shared_rows(fn: Callable, rows: np.ndarray):
+    """fn(rows), with the rows shared out over the processes of a multi-process run: process p
+    computes fn on block p (equal blocks, the last padded with copies of the final row) and every
+    process receives the whole result, rows in order. In one process: fn(rows)."""
+    processes, me = cluster.process_count(), cluster.process_index()
+    if processes == 1:
+        return jax.tree_util.tree_map(np.asarray, fn(jnp.asarray(rows)))
+    n = rows.shape[0]
+    block = -(-n // processes)
+    mine = np.minimum(np.arange(me * block, (me + 1) * block), n - 1)
+    out = jax.tree_util.tree_map(np.asarray, fn(jnp.asarray(np.asarray(rows)[mine])))
+    return jax.tree_util.tree_map(lambda x: cluster.allgather(x).reshape((processes * block,) + x.shape[1:])[:n], out)
