@@ -4,10 +4,11 @@ process layouts on this machine, and what it projects for 10⁶ rollouts.
 For each layout (one process on one device; one process on every core; two processes on half
 the cores each, joined by jax.distributed on localhost) it runs the real command twice, with
 --n SMALL and --n LARGE, and takes the steady rate (LARGE − SMALL) / (t_LARGE − t_SMALL) from
-summary.json's elapsed_s: compilation, the same in both, drops out. Also the wall time of the
+summary.json's elapsed_s: compilation, the same in both, drops out (SMALL must give every device
+a chunk, or the LARGE run's extra compiles would count as work). Also the wall time of the
 LARGE run, start-up and compilation included.
 
-    python -m legjax.bench.scaling [--scheme sp] [--small 128] [--large 1024] [--T 30] [--json FILE]
+    python -m legjax.bench.scaling [--scheme sp] [--small 512] [--large 2048] [--T 30] [--json FILE]
 """
 
 import json
@@ -30,8 +31,8 @@ def _parser() -> ArgumentParser:
 
     p = ArgumentParser(prog=PROG, description="Monte Carlo throughput over device and process layouts.")
     p.add_argument("--scheme", default="sp", choices=SCHEMES)
-    p.add_argument("--small", type=int, default=128, help="rollouts of the short run (default 128)")
-    p.add_argument("--large", type=int, default=1024, help="rollouts of the long run (default 1024)")
+    p.add_argument("--small", type=int, default=512, help="rollouts of the short run (default 512: two chunks for each of 2 devices)")
+    p.add_argument("--large", type=int, default=2048, help="rollouts of the long run (default 2048)")
     p.add_argument("--T", type=float, default=30.0, help="rollout horizon in s (default 30)")
     p.add_argument("--chunk", type=int, default=None, help="--chunk of legjax.mc (default: its own)")
     p.add_argument("--json", default=None, help="also write the figures to this .json")

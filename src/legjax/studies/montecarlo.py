@@ -190,8 +190,9 @@ def run_chunks(study: Study, chunks: Sequence[Chunk], devices=None,
                done: Callable[[Chunk, dict[str, np.ndarray]], None] | None = None) -> dict[int, dict[str, np.ndarray]]:
     """Compute `chunks`, one per device at a time, and return {chunk.number: metrics}.
 
-    Each round dispatches one chunk to each device (JAX runs them concurrently) and then collects
-    them in order; done(chunk, metrics) is called as each is collected (to store it, to report
+    Each round dispatches one chunk to each device (JAX runs them concurrently); the round before
+    it is collected while this one runs, so the devices do not wait for Python between rounds.
+    done(chunk, metrics) is called as each chunk is collected, in order (to store it, to report
     progress). The first round compiles the chunk program once for each device.
     """
     devices = list(devices if devices is not None else jax.local_devices())
@@ -200,18 +201,30 @@ def run_chunks(study: Study, chunks: Sequence[Chunk], devices=None,
     fn = make_chunk_fn(study)
     delays = study_delays(study)
     results = {}
-    for r in range(0, len(chunks), len(devices)):
-        batch = list(chunks[r : r + len(devices)])
-        pending = []
-        for c, device in zip(batch, devices):
-            keys, p_true = sample_inputs(study, jnp.asarray(_padded_rows(c, study.chunk)))
-            args = jax.device_put((keys, p_true, jnp.asarray(delays[c.delay_index], dtype=p_true.dtype)), device)
-            pending.append(fn(*args))
-        for c, out in zip(batch, pending):
+
+    def collect(round_):
+        for c, out in round_:
             metrics = {name: np.asarray(value)[: c.stop - c.start] for name, value in out.items()}
             results[c.number] = metrics
             if done is not None:
                 done(c, metrics)
+
+    if not chunks:
+        return results
+    # Every chunk's inputs are drawn first, in one call (a few dozen bytes a sample): a draw queued
+    # behind a running rollout on its device would hold up the dispatches that follow it.
+    keys, p_true = sample_inputs(study, jnp.asarray(np.concatenate([_padded_rows(c, study.chunk) for c in chunks])))
+    keys, p_true = np.asarray(keys), np.asarray(p_true)
+    previous = []
+    for r in range(0, len(chunks), len(devices)):
+        current = []
+        for slot, (c, device) in enumerate(zip(chunks[r : r + len(devices)], devices)):
+            rows = slice((r + slot) * study.chunk, (r + slot + 1) * study.chunk)
+            args = jax.device_put((keys[rows], p_true[rows], np.asarray(delays[c.delay_index], dtype=p_true.dtype)), device)
+            current.append((c, fn(*args)))
+        collect(previous)
+        previous = current
+    collect(previous)
     return results
 
 
