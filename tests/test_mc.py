@@ -167,3 +167,17 @@ def test_bands_with_a_sample_off_the_regular_set_for_every_run_warn_nothing(tmp_
         warnings.simplefilter("error")
         plot_bands(tmp_path / "bands.png", samples, 1e-3, "test")
     assert (tmp_path / "bands.png").stat().st_size > 0
+
+
+def test_bands_of_a_study_whose_every_run_diverged_warn_nothing(tmp_path):
+    """All runs diverged (ladrc with a sensor delay does): the band plot says so, without
+    matplotlib's empty-legend warning."""
+    import warnings
+
+    from legjax.studies.plots import plot_bands
+
+    samples = {"delay": np.zeros(2), "diverged": np.ones(2, bool), "band_e_theta1": np.zeros((2, 5)), "band_e_f": np.zeros((2, 5))}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        plot_bands(tmp_path / "bands.png", samples, 1e-3, "test")
+    assert (tmp_path / "bands.png").stat().st_size > 0
