@@ -104,10 +104,21 @@ def in_worker() -> bool:
 
 def adopt_streams() -> None:
     """In the worker: Python's stdout and stderr go to the supervisor's pass-through pipes; fds 1
-    and 2 stay on the runtime-log pipe (what XLA, absl and gloo write there directly)."""
+    and 2 stay on the runtime-log pipe (what XLA, absl and gloo write there directly). SIGINT and
+    SIGTERM raise KeyboardInterrupt once, and are ignored after that: Ctrl-C reaches the worker
+    from the terminal and again through the supervisor, and the second must not interrupt the
+    first's clean-up."""
+    signal.signal(signal.SIGINT, _interrupt_once)
+    signal.signal(signal.SIGTERM, _interrupt_once)
     out_fd, err_fd = (int(fd) for fd in os.environ[WORKER_ENV].split(","))
     sys.stdout = open(out_fd, "w", buffering=1, encoding="utf-8", closefd=True)  # noqa: SIM115 (for the process's life)
     sys.stderr = open(err_fd, "w", buffering=1, encoding="utf-8", closefd=True)  # noqa: SIM115
+
+
+def _interrupt_once(signum, frame):
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise KeyboardInterrupt
 
 
 def initialize(options: ClusterOptions) -> None:
