@@ -234,8 +234,11 @@ def supervise(prog: str, module: str, argv: list[str], options: ClusterOptions, 
     def relay(fd, sink):
         with open(fd, "rb", buffering=0) as source:
             for chunk in iter(lambda: source.read(65536), b""):
-                sink.write(chunk)
-                sink.flush()
+                try:
+                    sink.write(chunk)
+                    sink.flush()
+                except (OSError, ValueError):  # our own stream is gone (a closed pipe): drain, so the worker never blocks
+                    pass
 
     def keep(fd):
         with open(fd, "rb", buffering=0) as source:

@@ -216,6 +216,7 @@ def _run(study, out: Path, args, argv) -> int:
             for path in temporaries(out) + store.remove_temporaries():  # left by a writer killed mid-write
                 path.unlink(missing_ok=True)
         else:
+            check_out_dir(out, args.force)  # again: with --distributed, only now is it known which process is 0
             out.mkdir(exist_ok=True)
             for name in OUTPUTS:
                 (out / name).unlink(missing_ok=True)

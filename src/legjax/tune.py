@@ -327,6 +327,7 @@ def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, say: _Say,
             tuner.restore(state)
             say(f"legjax.tune: resuming {out} at step {state.step}")
     else:
+        check_out_dir(out, force)  # again: with --distributed, only now is it known which process is 0
         created = not out.exists()
         out.mkdir(exist_ok=True)
         if force:  # files of an earlier run in this directory must not mix with this one
