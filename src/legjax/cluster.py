@@ -102,6 +102,26 @@ def in_worker() -> bool:
     return WORKER_ENV in os.environ
 
 
+def enter_worker() -> bool:
+    """First thing in a command's main: in a supervisor's worker child, take its streams and its
+    signal handling (adopt_streams). Returns whether this process is such a worker."""
+    worker = in_worker()
+    if worker:
+        adopt_streams()
+    return worker
+
+
+def check_then_supervise(prog: str, module: str, argv: list[str], options: ClusterOptions, out_dirs: list[Path], check) -> int:
+    """In the supervisor: run `check()` (the command's own input checks, which raise ValueError) on
+    the CPU, so that bad input is one line and exit 2 before any process joins and no accelerator
+    memory is taken here; then `supervise` the worker."""
+    import jax
+
+    jax.config.update("jax_platforms", "cpu")
+    check()
+    return supervise(prog, module, argv, options, out_dirs)
+
+
 def adopt_streams() -> None:
     """In the worker: Python's stdout and stderr go to the supervisor's pass-through pipes; fds 1
     and 2 stay on the runtime-log pipe (what XLA, absl and gloo write there directly). SIGINT and
@@ -156,7 +176,7 @@ class ClusterError(RuntimeError):
 def _collective(what: str, fn, *args):
     try:
         return fn(*args)
-    except Exception as err:  # gloo reports a peer that closed its connection (JaxRuntimeError and others)
+    except (RuntimeError, ValueError) as err:  # gloo: a peer closed its connection (JaxRuntimeError; ValueError seen too)
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise ClusterError(f"another process stopped while this one waited for it ({what}: {first[:200]}); every process stops") from None
 

@@ -17,7 +17,6 @@ import sys
 import time
 from pathlib import Path
 
-from legjax.cluster import CLUSTER_FLAGS, add_cluster_arguments
 from legjax._cli import (
     ArgumentParser,
     UsageError,
@@ -31,6 +30,7 @@ from legjax._cli import (
     rhmpc_options,
     start_jax,
 )
+from legjax.cluster import CLUSTER_FLAGS, add_cluster_arguments
 
 PROG = "python -m legjax.mc"
 OUTPUTS = ("summary.json", "summary.csv", "samples.npz", "bands.png", "histograms.png", "delay_margin.png")
@@ -81,9 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         return fail(PROG, str(err))
     from legjax import cluster
 
-    worker = cluster.in_worker()
-    if worker:
-        cluster.adopt_streams()
+    worker = cluster.enter_worker()
     options = None
     try:
         options = cluster.cluster_options(args)
@@ -106,13 +104,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError(f"--out {str(out)!r}: directory {str(out.parent)!r} does not exist")
         start_jax(host_devices=cpu_count())
         if options is not None and not worker:
-            # The supervisor checks the study on the CPU (so that bad input is one line and exit 2
-            # before any process joins, and no accelerator memory is taken here), then runs the worker.
-            import jax
-
-            jax.config.update("jax_platforms", "cpu")
-            _study(args)
-            return cluster.supervise(PROG, "legjax.mc", argv, options, [out, out / "chunks"])
+            return cluster.check_then_supervise(PROG, "legjax.mc", argv, options, [out, out / "chunks"], lambda: _study(args))
         if options is not None:
             cluster.initialize(options)
         study = _study(args)
@@ -213,8 +205,9 @@ def _run(study, out: Path, args, argv) -> int:
             if recorded.get("fingerprint") != stamp:
                 raise ValueError(f"--resume {str(out)!r}: this legjax computes another study from its options "
                                  f"(fingerprint {stamp}, {STUDY_FILE} says {recorded.get('fingerprint')}); start a new study")  # fmt: skip
-            for path in temporaries(out) + store.remove_temporaries():  # left by a writer killed mid-write
+            for path in temporaries(out):  # left by a writer killed mid-write (the chunks' just below)
                 path.unlink(missing_ok=True)
+            store.remove_temporaries()
         else:
             check_out_dir(out, args.force)  # again: with --distributed, only now is it known which process is 0
             out.mkdir(exist_ok=True)

@@ -212,9 +212,7 @@ def main(argv: list[str] | None = None) -> int:
         return fail(PROG, str(err))
     from legjax import cluster
 
-    worker = cluster.in_worker()
-    if worker:
-        cluster.adopt_streams()
+    worker = cluster.enter_worker()
     multi = None
     try:
         multi = cluster.cluster_options(args)
@@ -238,13 +236,7 @@ def main(argv: list[str] | None = None) -> int:
         from legjax.tuning import Tuner
 
         if multi is not None and not worker:
-            # The supervisor checks the options on the CPU (bad input: one line, exit 2, before any
-            # process joins), then runs this process's worker (legjax.cluster).
-            import jax
-
-            jax.config.update("jax_platforms", "cpu")
-            Tuner(options)
-            return cluster.supervise(PROG, "legjax.tune", argv, multi, [out])
+            return cluster.check_then_supervise(PROG, "legjax.tune", argv, multi, [out], lambda: Tuner(options))
         if multi is not None:
             cluster.initialize(multi)
         tuner = Tuner(options)  # checks every option and the bounds before anything compiles
@@ -302,17 +294,16 @@ def _searches_population(tuner, searches: bool) -> None:
 
 
 def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, say: _Say, argv: list[str]) -> int:
-    from legjax.io import write_csv, write_json
+    from legjax.io import temporaries, write_csv, write_json
     from legjax.tuning import checkpoint
 
     options = tuner.options
     if resume:
         # A process killed while writing (SIGKILL, power loss) leaves its temporary file beside the
         # output it never replaced; the outputs themselves are whole (atomic renames).
-        for stale in sorted(out.glob(".*")):
-            if stale.is_file() and stale.suffix in (".json", ".csv", ".png"):
-                stale.unlink()
-                say(f"legjax.tune: removed {stale.name}, left by an interrupted write")
+        for stale in temporaries(out):
+            stale.unlink()
+            say(f"legjax.tune: removed {stale.name}, left by an interrupted write")
         state_json, opt_state, warnings = checkpoint.load_latest(out, run_id, tuner.opt_template)
         for w in warnings:
             say(f"legjax.tune: {w}", always=True)
