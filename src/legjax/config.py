@@ -22,6 +22,7 @@ from legjax.controllers.smc import SMCGains, table2_smc
 from legjax.controllers.smith_predictor import PREDICTORS
 from legjax.discretize import DISCRETIZATIONS
 from legjax.disturbance import DISTURBANCES, DisturbanceParams, default_disturbance, uniform_draws
+from legjax.noise import NoiseParams, no_noise
 from legjax.plant import PlantParams, default_plant
 from legjax.reference import ReferenceParams, default_reference
 from legjax.sensor import SensorParams, default_sensor
@@ -38,6 +39,9 @@ PAPER_NAMES = {
 LADRC_SCHEMES = ("ladrc", "ladrc4", "sp")
 SMC_REFERENCES = ("setpoint", "feedforward")
 FORCE_SENSORS = ("ideal", "delay", "lowpass")
+OUTER_FEEDBACK = ("on", "cut")
+FORCE_LAWS = ("proportional", "integral")
+Z0_MODES = ("absolute", "relative")
 _DELAY_SCHEMES = ("ladrc4", "sp")  # the paper's third group: sensor, 2 s delay, saturation
 
 
@@ -73,6 +77,19 @@ class Config:
     min_hold: shortest sample-and-hold period (s) of the uniform disturbance that the rollout draws
       for: it draws ⌊T/min_hold⌋ + 1 intervals up front, and `DisturbanceParams.hold_time` may be any
       traced value ≥ min_hold (default 0.1 s, the Simulink block's sample time).
+    sensor_errors: the sensors of MODEL.md §9: the inner loop sees θ1 + `Params.encoder_bias`, and
+      every sensor has white noise of σ `Params.noise` (`legjax.noise`; the unit normals are drawn
+      up front from the key). False (the paper's): exact measurements, and the rollout's program
+      is the one without them, bit for bit; a bias or σ ≠ 0 is then refused.
+    load_step: add the load step `DisturbanceParams.load` from `load_time` on (MODEL.md §9); False
+      (the paper's): no load step, and a load ≠ 0 is refused.
+    force_law: the SMC's force law: 'proportional' (Eq. 19, the paper's) or 'integral' (adds
+      K_i ξ, ξ̇ = f_d − f_m on the regular set; `legjax.controllers.smc`). Schemes with an SMC only.
+    outer_feedback: 'on', or 'cut' (sp only): the LESO sees only the predictor's ŷ, never the
+      delayed measurement y (the ablation of docs/tuning.md: what the delayed feedback is worth).
+    z0_mode: the LESO's initial state: 'absolute' (the paper's ẑ(0) = z0) or 'relative'
+      (ẑ1(0) = y(0) + z0_1, the LESO's first measurement plus an offset; ẑ_i(0) = z0_i for i ≥ 2),
+      which generalises over initial states (MODEL.md §9).
     """
 
     scheme: str
@@ -95,6 +112,11 @@ class Config:
     mpc_interval: float = 0.01
     qp_iterations: int = 25
     qp_solver: str = "boxosqp"
+    sensor_errors: bool = False
+    load_step: bool = False
+    force_law: str = "proportional"
+    outer_feedback: str = "on"
+    z0_mode: str = "absolute"
 
     def __post_init__(self):
         _one_of("scheme", self.scheme, SCHEMES)
@@ -103,6 +125,18 @@ class Config:
         _one_of("leso", self.leso, DISCRETIZATIONS)
         _one_of("smc_reference", self.smc_reference, SMC_REFERENCES)
         _one_of("force_sensor", self.force_sensor, FORCE_SENSORS)
+        _one_of("outer_feedback", self.outer_feedback, OUTER_FEEDBACK)
+        _one_of("z0_mode", self.z0_mode, Z0_MODES)
+        _one_of("force_law", self.force_law, FORCE_LAWS)
+        for name in ("sensor_errors", "load_step"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"{name}={getattr(self, name)!r} must be True or False")
+        if self.force_law != "proportional" and self.scheme in ("mpc", "rhmpc"):
+            raise ValueError(f"force_law={self.force_law!r} applies only to the schemes with an SMC, not {self.scheme!r}")
+        if self.outer_feedback == "cut" and self.scheme != "sp":
+            raise ValueError(f"outer_feedback='cut' applies only to scheme 'sp' (the LESO then sees the predictor's ŷ alone), not {self.scheme!r}")
+        if self.z0_mode != "absolute" and self.scheme not in LADRC_SCHEMES:
+            raise ValueError(f"z0_mode={self.z0_mode!r} applies only to the LADRC schemes {LADRC_SCHEMES} (the LESO's initial state)")
         dt, T = _positive_float("dt", self.dt), _positive_float("T", self.T)
         if dt > T:
             raise ValueError(f"dt={dt!r} must not exceed T={T!r}")
@@ -199,6 +233,9 @@ class Params(NamedTuple):
     sensor_delay (D^s), predictor_delay (D'^s), control_delay (D^c): seconds.
     torque_limit: motor saturation (N·m).
     force_bandwidth: ω_f (rad/s) of the 'lowpass' force sensor (Config.force_sensor).
+    encoder_bias: b (rad) added to θ1 as the inner loop (SMC, MPC, rhmpc) and the model predictor's
+      initial state see it; the outer sensor measures the true θ1 (MODEL.md §9).
+    noise: σ of each sensor's white noise (`legjax.noise`). Both need Config.sensor_errors.
     """
 
     gains: Any
@@ -214,6 +251,8 @@ class Params(NamedTuple):
     control_delay: jax.Array
     torque_limit: jax.Array
     force_bandwidth: jax.Array = 200.0
+    encoder_bias: jax.Array = 0.0
+    noise: NoiseParams = NoiseParams()
 
 
 def table2_order(scheme: str) -> int | None:
@@ -253,6 +292,8 @@ def default_params(config: Config) -> Params:
         control_delay=jnp.asarray(0.0),
         torque_limit=jnp.asarray(200.0),
         force_bandwidth=jnp.asarray(200.0),
+        encoder_bias=jnp.asarray(0.0),
+        noise=no_noise(),
     )
 
 
@@ -261,10 +302,13 @@ def default_params(config: Config) -> Params:
 
 _GAIN_TYPES = {"mpc": MPCGains, "smc": SMCGains, "ladrc": LADRCSMCGains, "ladrc4": LADRCSMCGains, "sp": LADRCSMCGains,
                "rhmpc": RHMPCGains}  # fmt: skip
+_NONNEGATIVE_GAINS = ("Ki",)
 _POSITIVE_GAINS = ("Kp", "Kf", "Delta", "omega_o", "omega_c", "b0", "k1", "k2", "k3", "q_theta", "q_dtheta", "q_f", "r_dtau")
 # Gains a gains file may leave out, with the value that reproduces files written before they
 # existed: k_ff = 0 is the paper's set-point mode, k_pv = 0 the paper's Smith predictor (Eq. 30).
-_OPTIONAL_GAINS = {scheme: {"k_ff": 0.0, "k_pv": 0.0} for scheme in ("ladrc", "ladrc4", "sp")}
+# K_i = 0 is the paper's proportional force law (Eq. 19).
+_OPTIONAL_GAINS = {scheme: {"k_ff": 0.0, "k_pv": 0.0, "Ki": 0.0} for scheme in ("ladrc", "ladrc4", "sp")}
+_OPTIONAL_GAINS["smc"] = {"Ki": 0.0}
 
 
 def gain_names(scheme: str) -> tuple[str, ...]:
@@ -374,6 +418,8 @@ def _check_gains(scheme: str, gains, order: int | None):
         array = _leaf(f"gain {name}", value, shapes.get(name, ()))
         if array is not None and name in _POSITIVE_GAINS and np.any(array <= 0.0):
             raise ValueError(f"gain {name}={array.tolist()!r} must be > 0")
+        if array is not None and name in _NONNEGATIVE_GAINS and np.any(array < 0.0):
+            raise ValueError(f"gain {name}={array.tolist()!r} must be ≥ 0 (0: the paper's proportional force law)")
         if array is not None and name == "k_ff" and not 0.0 <= float(array) <= 1.0:
             raise ValueError(f"gain k_ff={float(array)!r} must be in [0, 1] (0: set-point mode, 1: full feedforward)")
         if array is not None and name == "k_pv" and not 0.0 <= float(array) <= 1.0:
@@ -424,6 +470,22 @@ def validate(config: Config, params: Params) -> None:
         c = _leaf(f"{which}.c", getattr(params, which).c, (4,))
         if c is not None and np.any(c <= 0):
             raise ValueError(f"{which}.c={c.tolist()!r}: the coefficients c1..c4 of Eq. (30) must be > 0")
+    bias = _leaf("encoder_bias", params.encoder_bias, ())
+    if bias is not None and bias != 0 and not config.sensor_errors:
+        raise ValueError(f"encoder_bias={float(bias)!r} needs Config(sensor_errors=True); without it the encoders are exact")
+    for name in NoiseParams._fields:
+        sigma = _leaf(f"noise.{name}", getattr(params.noise, name), ())
+        if sigma is not None and sigma < 0:
+            raise ValueError(f"noise.{name}={float(sigma)!r} must be ≥ 0 (a standard deviation)")
+        if sigma is not None and sigma != 0 and not config.sensor_errors:
+            raise ValueError(f"noise.{name}={float(sigma)!r} needs Config(sensor_errors=True); without it the sensors are noise-free")
+    ki = getattr(params.gains, "Ki", None)
+    if ki is not None and not isinstance(ki, jax.core.Tracer) and float(np.asarray(ki)) != 0 and config.force_law != "integral":
+        raise ValueError(f"gain Ki={float(np.asarray(ki))!r} needs Config(force_law='integral'); the paper's law (Eq. 19) has no integral term")
+    load = _leaf("disturbance.load", params.disturbance.load, (2,))
+    if load is not None and np.any(load != 0) and not config.load_step:
+        raise ValueError(f"disturbance.load={load.tolist()!r} needs Config(load_step=True); without it there is no load step")
+    _leaf("disturbance.load_time", params.disturbance.load_time, ())
     limit = _leaf("torque_limit", params.torque_limit, ())
     if limit is not None and limit <= 0:
         raise ValueError(f"torque_limit={float(limit)!r} must be > 0 N·m")

@@ -204,7 +204,7 @@ def _rollout_metrics(config: Config, params: Params, key: jax.Array, t_settle, c
         sample = sample._replace(regular=None)
         # Each sample value feeds several sums and peaks: computed once (legjax._fusion).
         sample = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(sample), materialize(*jax.tree_util.tree_leaves(sample)))
-        k, ref = inp
+        k, ref = inp[0], inp[1]
         t = k.astype(dtype) * dt
         s = MetricSample(k, t, (sample.theta1, knee_angle(sample.theta1)), (ref.theta[0], ref.theta[1]), sample.f, ref.f,
                          sample.tau, sample.tau_applied, regular, live, regular_weight(sample.theta1, config.s_min))  # fmt: skip

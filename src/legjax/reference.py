@@ -1,4 +1,8 @@
-"""Reference trajectories of Section 5: θ1d = 0.5 + 0.8 sin t, θ2d = π − 2θ1d, f_d = 50 cos t."""
+"""Reference trajectories of Section 5: θ1d = 0.5 + 0.8 sin t, θ2d = π − 2θ1d, f_d = 50 cos t.
+
+MODEL.md §9's `realistic` scenarios vary the amplitude, frequency and phase: θ1d = offset +
+a sin(ωt + φ), f_d = F cos(ωt + φ). φ = 0 is the paper's reference, bit for bit.
+"""
 
 from typing import NamedTuple
 
@@ -10,12 +14,13 @@ from legjax.trig import sincos
 
 
 class ReferenceParams(NamedTuple):
-    """θ1d(t) = offset + amplitude·sin(ω t) (rad) and f_d(t) = force_amplitude·cos(ω t) (N)."""
+    """θ1d(t) = offset + amplitude·sin(ω t + phase) (rad) and f_d(t) = force_amplitude·cos(ω t + phase) (N)."""
 
     offset: jax.Array
     amplitude: jax.Array
     omega: jax.Array  # rad/s
     force_amplitude: jax.Array
+    phase: jax.Array = 0.0  # rad
 
 
 class Reference(NamedTuple):
@@ -27,12 +32,12 @@ class Reference(NamedTuple):
 
 
 def default_reference() -> ReferenceParams:
-    return ReferenceParams(jnp.asarray(0.5), jnp.asarray(0.8), jnp.asarray(1.0), jnp.asarray(50.0))
+    return ReferenceParams(jnp.asarray(0.5), jnp.asarray(0.8), jnp.asarray(1.0), jnp.asarray(50.0), jnp.asarray(0.0))
 
 
 def reference(params: ReferenceParams, t: jax.Array) -> Reference:
     """The references and their analytic time derivatives at time t (s)."""
-    s, c = sincos(params.omega * t)
+    s, c = sincos(params.omega * t + params.phase)
     theta1 = params.offset + params.amplitude * s
     return Reference(
         theta1=theta1,

@@ -12,6 +12,11 @@ Each step at t_k = k·dt does, in order:
      sensors and the predictor's nominal leg by their own discrete updates.
 Sample k of the output therefore holds the state at t_k and the controls computed from it.
 
+Sensor errors (MODEL.md §9): the inner loop's controller works on the measured reduced state
+(θ1 + b + ν_θ1, θ̇1 + ν_θ̇1), encoder bias b and white noise ν, while the force loop and the plant
+use the true one; the outer sensor's delayed output gets its own noise, and the force the SMC
+feeds back its own. Without Config.sensor_errors every measurement is exact (and the program is the one without them).
+
 The step is written in the scalar components of the equations (pairs and tuples of scalars, not
 small arrays), so that `vmap` turns every quantity into one contiguous vector over the batch, which
 XLA vectorises; docs/performance.md has the measurements behind this and the other layout choices.
@@ -38,6 +43,7 @@ from legjax.controllers.smc import smc_torque
 from legjax.controllers.smith_predictor import smith_measurement
 from legjax.disturbance import disturbance, draw
 from legjax.force_loop import sampled_force_loop, solve_force_loop
+from legjax.noise import draw_unit_noise
 from legjax.plant import joint_state, reduced_terms, rk4_step
 from legjax.reference import reference
 from legjax.sensor import sensor_at_rest, sensor_discrete
@@ -89,6 +95,7 @@ class LoopState(NamedTuple):
     model_x: tuple  # the model predictor's nominal leg (θ1, θ̇1), or ()
     control_buffer: jax.Array  # D^c delay line on u, or (0,)
     f_measured: tuple  # the sampled force sensor's output (f_m,), or () for the ideal sensor
+    force_integral: tuple  # the SMC's integral of the force error ξ (N·s), or () without an SMC
     mpc: tuple  # rhmpc's QP solution (a controllers.rhmpc.Warm), whose first move is the torque held, or ()
     diverged: jax.Array  # () bool
     t_diverged: jax.Array  # () s
@@ -136,10 +143,21 @@ def _inner_reference(config: Config, params: Params, ref, u):
     return u, k_ff * ref.dtheta1, k_ff * ref.ddtheta1
 
 
-def _inner_loop(config: Config, params: Params, plant, x, ref, u, d, f_measured=(), mpc=()):
+def _has_force_integral(config: Config) -> bool:
+    return config.force_law == "integral"
+
+
+def _inner_loop(config: Config, params: Params, plant, x, ref, u, d, f_measured=(), mpc=(), *, x_measured=None,
+                force_noise=None, force_integral=()):  # fmt: skip
     """SMC or MPC torque on the leg `plant` at state x, and the exactly solved force loop (or, with
-    a sampled force sensor, the force the command causes). rhmpc applies the torque it holds."""
-    terms = reduced_terms(params.nominal, x)
+    a sampled force sensor, the force the command causes). rhmpc applies the torque it holds.
+
+    x_measured: the state the controller sees (default x); force_noise: the force sensor's noise
+    added to the force fed back; force_integral: (ξ,) of the SMC's integral force law, or ().
+    Returns (force-loop solution, force fed back, the controller's model terms).
+    """
+    x_measured = x if x_measured is None else x_measured
+    terms = reduced_terms(params.nominal, x_measured)
     if config.scheme == "rhmpc":
         plan = plan_of(mpc, params.torque_limit)
         tau_a, tau_b = (plan[0, 0], plan[0, 1]), (jnp.zeros_like(x[0]), jnp.zeros_like(x[0]))
@@ -147,21 +165,39 @@ def _inner_loop(config: Config, params: Params, plant, x, ref, u, d, f_measured=
         tau_a, tau_b = mpc_torque(params.gains, terms, (ref.theta[0], ref.theta[1]), ref.f)
     else:
         gains = params.gains if config.scheme == "smc" else params.gains.smc
-        tau_a, tau_b = smc_torque(gains, terms, *_inner_reference(config, params, ref, u), ref.f)
+        xi = force_integral[0] if force_integral else None
+        tau_a, tau_b = smc_torque(gains, terms, *_inner_reference(config, params, ref, u), ref.f, xi)
     if f_measured:
-        return sampled_force_loop(reduced_terms(plant, x), x[1], tau_a, tau_b, d, params.torque_limit, config.saturation, f_measured[0])
-    # The force loop closes through the real leg; XLA merges the two evaluations when plant is nominal.
-    return solve_force_loop(reduced_terms(plant, x), x[1], tau_a, tau_b, d, params.torque_limit, config.saturation)
+        fed_back = f_measured[0] if force_noise is None else f_measured[0] + force_noise
+        loop = sampled_force_loop(reduced_terms(plant, x), x[1], tau_a, tau_b, d, params.torque_limit, config.saturation, fed_back)
+        return loop, fed_back, terms
+    if force_noise is not None:  # τ = τ_a + τ_b (f + ν): the noise moves the affine part only
+        tau_a = tuple(tau_a[j] + tau_b[j] * force_noise for j in range(2))
+    # The force loop closes through the real leg.
+    loop = solve_force_loop(reduced_terms(plant, x), x[1], tau_a, tau_b, d, params.torque_limit, config.saturation)
+    return loop, (loop.f if force_noise is None else loop.f + force_noise), terms
 
 
-def _initial_state(config: Config, params: Params, pre: _Precomputed) -> LoopState:
+def _force_integral_update(config: Config, params: Params, terms, xi, f_ref, fed_back):
+    """ξ⁺ = ξ + dt·w·(f_d − f_m) (`legjax.controllers.smc`), w the smooth regular-set weight of the
+    controller's θ1 (|sin θ1| = |J_2|/l on the constraint): the integrator holds near sin θ1 = 0,
+    where the force is unobservable and its error meaningless (MODEL.md §3)."""
+    w = _smoothstep_regular(jnp.abs(terms.J[1]) / params.nominal.l, config.s_min)
+    return xi + config.dt * w * (f_ref - fed_back)
+
+
+def _initial_state(config: Config, params: Params, pre: _Precomputed, noise0=None) -> LoopState:
+    """The loop's state at t = 0; noise0 is the first row of the noise table (or None)."""
     dtype = params.x0.dtype
     empty = jnp.zeros((0,), dtype=dtype)
     x0 = (params.x0[0], params.x0[1])
     state = LoopState(
         x=x0, z=(), sensor=(), sensor_buffer=empty, predictor_sensor=(), predictor_buffer=empty, model_x=(),
-        control_buffer=empty, f_measured=(), mpc=(), diverged=jnp.asarray(False), t_diverged=jnp.asarray(-1.0, dtype=dtype),
+        control_buffer=empty, f_measured=(), force_integral=(), mpc=(), diverged=jnp.asarray(False),
+        t_diverged=jnp.asarray(-1.0, dtype=dtype),
     )  # fmt: skip
+    if _has_force_integral(config):
+        state = state._replace(force_integral=(jnp.zeros_like(x0[0]),))
     if config.force_sensor != "ideal":  # before the first sample, the sensor reads the reference f_d(0)
         state = state._replace(f_measured=(reference(params.reference, jnp.zeros_like(x0[0])).f,))
     if config.scheme == "rhmpc":  # no plan yet: the first is made at k = 0, its rate cost against τ = 0
@@ -171,7 +207,7 @@ def _initial_state(config: Config, params: Params, pre: _Precomputed) -> LoopSta
     n_sensor = delay_line.buffer_length(config.max_delay, config.dt)
     n_control = delay_line.buffer_length(config.max_control_delay, config.dt)
     z0 = _components(params.gains.z0)
-    updates = {"z": z0}
+    updates = {}
     if config.sensor:
         updates["sensor"] = _components(sensor_at_rest(params.sensor, x0[0]))
         y0 = updates["sensor"][0]
@@ -179,23 +215,31 @@ def _initial_state(config: Config, params: Params, pre: _Precomputed) -> LoopSta
         y0 = x0[0]
     if n_sensor:
         updates["sensor_buffer"] = delay_line.delay_init(n_sensor, y0)
+    first_measurement = y0 if noise0 is None else y0 + params.noise.outer * noise0[2]
     if config.scheme == "sp":
+        # The model predictor's leg starts where the (biased) encoders say the leg is.
+        source0 = x0[0] + params.encoder_bias if config.predictor == "model" and config.sensor_errors else x0[0]
         if config.predictor == "model":
-            updates["model_x"] = x0
+            updates["model_x"] = (source0, x0[1])
         if config.sensor:
-            updates["predictor_sensor"] = _components(sensor_at_rest(params.predictor_sensor, x0[0]))
+            updates["predictor_sensor"] = _components(sensor_at_rest(params.predictor_sensor, source0))
             y_hat0 = updates["predictor_sensor"][0]
         else:
-            y_hat0 = x0[0]
+            y_hat0 = source0
         if n_sensor:
             updates["predictor_buffer"] = delay_line.delay_init(n_sensor, y_hat0)
+        if config.outer_feedback == "cut":
+            first_measurement = y_hat0 + params.gains.k_pv * (source0 - y_hat0) if config.sensor else y_hat0
+    if config.z0_mode == "relative":  # ẑ1(0) = y(0) + z0_1: the LESO starts at its first measurement
+        z0 = (first_measurement + z0[0],) + tuple(z0[1:])
+    updates["z"] = z0
     if n_control:
         u0 = ladrc_control(params.gains.ladrc, pre.beta_c, z0, reference(params.reference, jnp.zeros_like(x0[0])).theta1)
         updates["control_buffer"] = delay_line.delay_init(n_control, u0)
     return state._replace(**updates)
 
 
-def _outer_loop(config: Config, params: Params, pre: _Precomputed, state: LoopState, k: jax.Array, ref):
+def _outer_loop(config: Config, params: Params, pre: _Precomputed, state: LoopState, k: jax.Array, ref, noise=None):
     """The LADRC loop of Eqs. (24)-(31): measurement, LESO, command and the delayed command.
 
     Returns (u, measurement, next-state updates): u is the SMC's position reference θ1d* (after the
@@ -210,6 +254,8 @@ def _outer_loop(config: Config, params: Params, pre: _Precomputed, state: LoopSt
         y, nxt["sensor_buffer"] = delay_line.delay_step(state.sensor_buffer, k, sensed, params.sensor_delay, dt)
     if config.sensor:
         nxt["sensor"] = _linear_update(*pre.sensor, state.sensor, x[0])
+    if noise is not None:  # the outer sensor's white noise, on the sample the LESO reads
+        y = y + params.noise.outer * noise[2]
     measurement = y
     if config.scheme == "sp":
         source = x[0] if config.predictor == "oracle" else state.model_x[0]
@@ -221,7 +267,8 @@ def _outer_loop(config: Config, params: Params, pre: _Precomputed, state: LoopSt
             nxt["predictor_sensor"] = _linear_update(*pre.predictor_sensor, state.predictor_sensor, source)
         if config.sensor:  # k_pv blends the sensed prediction S'(θ̂1) with θ̂1 itself (0: Eq. 30)
             y_hat = y_hat + params.gains.k_pv * (source - y_hat)
-        measurement = smith_measurement(y, y_hat, y_hat_delayed)
+        # Cut (an ablation): the LESO sees the prediction alone, never the delayed measurement.
+        measurement = y_hat if config.outer_feedback == "cut" else smith_measurement(y, y_hat, y_hat_delayed)
     u_cmd = ladrc_control(params.gains.ladrc, pre.beta_c, state.z, ref.theta1)
     u = u_cmd
     if state.control_buffer.shape[0]:
@@ -230,7 +277,7 @@ def _outer_loop(config: Config, params: Params, pre: _Precomputed, state: LoopSt
     nxt["z"] = leso_update(pre.leso, state.z, u_cmd, measurement)
     if config.scheme == "sp" and config.predictor == "model":
         zero = jnp.zeros_like(x[0])
-        model = _inner_loop(config, params, params.nominal, state.model_x, ref, u, (zero, zero))
+        model, _, _ = _inner_loop(config, params, params.nominal, state.model_x, ref, u, (zero, zero), force_integral=state.force_integral)
         nxt["model_x"] = rk4_step(params.nominal, state.model_x, model.tau_applied, dt)
     return u, measurement, nxt
 
@@ -263,25 +310,35 @@ def _all_finite(values) -> jax.Array:
 
 
 def _step(config: Config, params: Params, pre: _Precomputed, state: LoopState, inputs) -> tuple[LoopState, Sample]:
-    k, ref = inputs  # the sample index and the references at t_k
-    d0, d1 = d = disturbance(config.disturbance, params.disturbance, pre.disturbance, k, config.dt)
+    k, ref = inputs[0], inputs[1]  # the sample index and the references at t_k
+    noise = inputs[2] if len(inputs) > 2 else None  # unit normals of this sample (legjax.noise), or None
+    d0, d1 = d = disturbance(config.disturbance, params.disturbance, pre.disturbance, k, config.dt, config.load_step)
     dt = config.dt
     t = k.astype(params.x0.dtype) * dt
     x = state.x
+    # What the encoders report to the inner loop (MODEL.md §9): bias b on θ1, white noise on both.
+    x_measured = x
+    if config.sensor_errors:
+        x_measured = (x[0] + params.encoder_bias + params.noise.theta1 * noise[0], x[1] + params.noise.dtheta1 * noise[1])
     if config.scheme in LADRC_SCHEMES:
-        u, measurement, nxt = _outer_loop(config, params, pre, state, k, ref)
+        u, measurement, nxt = _outer_loop(config, params, pre, state, k, ref, noise)
     else:
         u, measurement, nxt = ref.theta1, x[0], {}
     if config.scheme == "rhmpc":
-        nxt["mpc"] = _rhmpc_plan(config, params, state, k)
-    loop = _inner_loop(config, params, params.plant, x, ref, u, d, state.f_measured, nxt.get("mpc", ()))
+        nxt["mpc"] = _rhmpc_plan(config, params, state._replace(x=x_measured), k)
+    force_noise = None if noise is None else params.noise.force * noise[3]
+    loop, fed_back, terms = _inner_loop(config, params, params.plant, x, ref, u, d, state.f_measured, nxt.get("mpc", ()),
+                                        x_measured=x_measured, force_noise=force_noise, force_integral=state.force_integral)  # fmt: skip
+    if state.force_integral:
+        nxt["force_integral"] = (_force_integral_update(config, params, terms, state.force_integral[0], ref.f, fed_back),)
     if state.f_measured:  # the sensor samples this step's force; the controller sees it next step
         a = jnp.exp(-params.force_bandwidth * dt) if config.force_sensor == "lowpass" else 0.0
         nxt["f_measured"] = (a * state.f_measured[0] + (1.0 - a) * loop.f,)
     nxt["x"] = rk4_step(params.plant, x, (loop.tau_applied[0] + d0, loop.tau_applied[1] + d1), dt)
 
     candidate = state._replace(**nxt)
-    finite = _all_finite((candidate.x, candidate.z, candidate.model_x, candidate.f_measured, candidate.mpc, loop.f, loop.tau_cmd, u))
+    finite = _all_finite((candidate.x, candidate.z, candidate.model_x, candidate.f_measured, candidate.force_integral, candidate.mpc,
+                          loop.f, loop.tau_cmd, u))  # fmt: skip
     bad = ~finite | (jnp.abs(candidate.x[0]) > THETA1_LIMIT) | (jnp.abs(candidate.x[1]) > DTHETA1_LIMIT)
     # Steps past the horizon only pad a segmented scan to whole segments: they change nothing.
     bad = bad & (k <= config.n_steps)
@@ -323,13 +380,19 @@ def _precompute(config: Config, params: Params, key: jax.Array) -> _Precomputed:
 
 
 def closed_loop(config: Config, params: Params, key: jax.Array):
-    """The step function, its initial state and its inputs for every sample: k and the references
-    at t_k (computed before the loop, vectorised; the same for every rollout of a batch)."""
+    """The step function, its initial state and its inputs for every sample: k, the references
+    at t_k (computed before the loop, vectorised) and, with Config.sensor_errors, the unit
+    normals of each sample (drawn up front from the key's noise stream, `legjax.noise`)."""
     params = jax.tree_util.tree_map(jnp.asarray, params)
     pre = _precompute(config, params, key)
-    state = _initial_state(config, params, pre)
     k = jnp.arange(config.n_steps + 1)
-    return functools.partial(_step, config, params, pre), state, (k, references(config, params, k))
+    inputs = (k, references(config, params, k))
+    noise0 = None
+    if config.sensor_errors:
+        table = draw_unit_noise(key, config.n_steps + 1, params.x0.dtype)
+        inputs, noise0 = inputs + (table,), table[0]
+    state = _initial_state(config, params, pre, noise0)
+    return functools.partial(_step, config, params, pre), state, inputs
 
 
 def references(config: Config, params: Params, k: jax.Array):
@@ -340,7 +403,7 @@ def references(config: Config, params: Params, k: jax.Array):
 def disturbances(config: Config, params: Params, key: jax.Array, k: jax.Array) -> jax.Array:
     """d at samples k, (len(k), 2), as the rollout applies it."""
     table = draw(config.disturbance, params.disturbance, key, config.n_draws)
-    return jnp.stack(jax.vmap(lambda k: disturbance(config.disturbance, params.disturbance, table, k, config.dt))(k), axis=1)
+    return jnp.stack(jax.vmap(lambda k: disturbance(config.disturbance, params.disturbance, table, k, config.dt, config.load_step))(k), axis=1)
 
 
 def segmented_scan(step, state, inputs, n_samples: int, segment: int, *, remat: bool, keep: str):
@@ -392,7 +455,7 @@ def _rollout(config: Config, params: Params, key: jax.Array, checkpoint: int | N
     # One packed row per step, one write per step: every other output follows from k, x and the
     # inputs, and is derived here, after the loop (docs/performance.md).
     rows = jnp.stack(jax.tree_util.tree_leaves(samples._replace(regular=None)), axis=1)  # θ1, θ̇1, f, τ, τ applied, θ1d*, measurement
-    k, ref = inputs
+    k, ref = inputs[0], inputs[1]
     theta, dtheta = jax.vmap(joint_state)(rows[:, 0:2])
     return Trajectory(
         t=k.astype(params.x0.dtype) * config.dt, theta=theta, dtheta=dtheta, theta_ref=ref.theta, f=rows[:, 2], f_ref=ref.f,
@@ -410,9 +473,13 @@ def regular_weight(theta1: jax.Array, s_min: float) -> jax.Array:
     """A C¹ version of the regular-set indicator for the tuning loss: smoothstep of |sin θ1| over
     [s_min/2, 3·s_min/2], so 0 deep in the singular band, ½ at its edge and 1 on the regular set
     beyond 1.5·s_min. (The metrics keep the hard mask.)"""
+    return _smoothstep_regular(jnp.abs(sincos(theta1)[0]), s_min)
+
+
+def _smoothstep_regular(abs_sin: jax.Array, s_min: float) -> jax.Array:
     if s_min == 0.0:
-        return jnp.ones_like(theta1)
-    x = jnp.clip((jnp.abs(sincos(theta1)[0]) - 0.5 * s_min) / s_min, 0.0, 1.0)
+        return jnp.ones_like(abs_sin)
+    x = jnp.clip((abs_sin - 0.5 * s_min) / s_min, 0.0, 1.0)
     return x * x * (3.0 - 2.0 * x)
 
 

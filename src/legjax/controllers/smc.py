@@ -1,4 +1,11 @@
-"""Sliding-mode force/position control, Eqs. (18)-(19)."""
+"""Sliding-mode force/position control, Eqs. (18)-(19), with legjax's integral force action.
+
+Eq. (19)'s force law f† = f_d + K_f (f_d − f) is proportional only. Under a real (sampled,
+filtered) force sensor K_f is bounded near 10 (docs/model.md, "Force sensing"), which leaves a
+model error in f of order 1/(1 + K_f). legjax adds the integral term of force control,
+f† = f_d + K_f (f_d − f_m) + K_i ξ, ξ̇ = w(θ1)·(f_d − f_m), with w the smooth regular-set weight
+(the integrator holds where the force is unobservable, MODEL.md §3). K_i = 0 is the paper's law.
+"""
 
 from typing import NamedTuple
 
@@ -9,15 +16,16 @@ from legjax.plant import L, ReducedTerms
 
 
 class SMCGains(NamedTuple):
-    """Table 2: K_p = diag(5, 2), K_f = 140, Δ = 0.3."""
+    """Table 2: K_p = diag(5, 2), K_f = 140, Δ = 0.3; K_i = 0 (legjax's integral force gain, 1/s)."""
 
     Kp: jax.Array  # (2,) diagonal of K_p (N·m·s/rad)
     Kf: jax.Array  # force feedback gain (1)
     Delta: jax.Array  # sliding-surface slope Δ (1/s)
+    Ki: jax.Array = 0.0  # integral force gain (1/s); 0: Eq. (19)
 
 
 def table2_smc() -> SMCGains:
-    return SMCGains(jnp.asarray([5.0, 2.0]), jnp.asarray(140.0), jnp.asarray(0.3))
+    return SMCGains(jnp.asarray([5.0, 2.0]), jnp.asarray(140.0), jnp.asarray(0.3), jnp.asarray(0.0))
 
 
 def sliding_surface(e1: jax.Array, de1: jax.Array, Delta: jax.Array) -> jax.Array:
@@ -32,12 +40,13 @@ def smc_torque(
     dtheta1_d: jax.Array,
     ddtheta1_d: jax.Array,
     f_d: jax.Array,
+    force_integral: jax.Array | None = None,
 ) -> tuple[tuple, tuple]:
-    """Eq. (19): τ = M L θ̈r + C L θ̇r + G + K_p L r1 + Jᵀ f†, f† = f_d + K_f (f_d − f).
+    """Eq. (19): τ = M L θ̈r + C L θ̇r + G + K_p L r1 + Jᵀ f†, f† = f_d + K_f (f_d − f) + K_i ξ.
 
-    terms are the controller's nominal model at the measured (undelayed) joint state. Returns
-    the pairs (τ_a, τ_b) with τ_j = τ_a,j + τ_b,j f, so that the force loop can be solved exactly
-    (MODEL.md §2).
+    terms are the controller's nominal model at the measured (undelayed) joint state;
+    force_integral is ξ = ∫ w·(f_d − f_m) dt (N·s), None for the paper's law. Returns the pairs
+    (τ_a, τ_b) with τ_j = τ_a,j + τ_b,j f, so that the force loop can be solved exactly (MODEL.md §2).
     """
     dtheta1 = terms.dtheta[0]
     e1 = theta1_d - terms.theta[0]
@@ -48,4 +57,6 @@ def smc_torque(
     # C_1(θ1, θ̇1) θ̇r of Eq. (19) is C(θ, θ̇) L θ̇r: the Coriolis matrix at the actual velocity.
     tau0 = [terms.ML[j] * ddtheta_r + terms.CL[j] * dtheta_r + terms.G[j] + gains.Kp[j] * L[j] * r1 for j in range(2)]
     f_ff = (1.0 + gains.Kf) * f_d
+    if force_integral is not None:
+        f_ff = f_ff + gains.Ki * force_integral
     return tuple(tau0[j] + terms.J[j] * f_ff for j in range(2)), tuple(-gains.Kf * terms.J[j] for j in range(2))
