@@ -124,7 +124,7 @@ def test_bad_gains_file_in_a_real_process(tmp_path):
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     assert proc.stderr.strip().splitlines()[-1] == (
-        "python -m legjax.simulate: error: missing gain(s) ['Delta'] for scheme 'smc'; a gains file gives all of ['Kp', 'Kf', 'Delta']"
+        "python -m legjax.simulate: error: missing gain(s) ['Delta'] for scheme 'smc'; a gains file gives all of ['Kp', 'Kf', 'Delta', 'Ki']"
     )
     assert (tmp_path / "keep.npz").read_bytes() == b"user data"
 

@@ -137,6 +137,9 @@ def test_gradients_are_finite_across_the_singularity(scheme):
         if name == "k_pv" and scheme != "sp":  # the Smith predictor's output weight: no predictor, no influence
             assert float(leaf) == 0.0
             continue
+        if name == "Ki" and config.force_law != "integral":  # the integral force gain: unused by Eq. (19)'s law
+            assert float(leaf) == 0.0
+            continue
         assert np.any(np.asarray(leaf) != 0.0), name
 
 

@@ -171,7 +171,7 @@ def test_cli_outputs_interrupt_and_resume(tmp_path, capsys, monkeypatch):
         assert (full / name).is_file(), name
     assert "held-out conditions" in table and "±20% mismatch" in table and "lowpass force sensor" in table
     gains = json.loads((full / "gains.json").read_text())
-    assert gains["scheme"] == "smc" and set(gains["gains"]) == {"Kp", "Kf", "Delta"}
+    assert gains["scheme"] == "smc" and set(gains["gains"]) == {"Kp", "Kf", "Delta", "Ki"} and gains["gains"]["Ki"] == 0.0
     assert gains["train_seeds"] == [0, 1] and gains["test_seeds"] == [500, 501]
     # The training losses gains.json reports, against the loss computed by hand from trajectories at
     # the tuned gains and at Table 2 (the run's training seeds, T = 2 s).

@@ -119,8 +119,8 @@ def test_bad_plant_and_disturbance():
 def test_gains_mapping_keys():
     good = legjax.gains_to_dict(legjax.table2_gains("sp"))
     assert legjax.gains_from_dict("sp", good).b0 == 100.0
-    with pytest.raises(ValueError, match=r"unknown gain\(s\) \['Ki'\]"):
-        legjax.gains_from_dict("sp", {**good, "Ki": 1.0})
+    with pytest.raises(ValueError, match=r"unknown gain\(s\) \['Kd'\]"):
+        legjax.gains_from_dict("sp", {**good, "Kd": 1.0})
     partial = dict(good)
     del partial["omega_c"]
     with pytest.raises(ValueError, match=r"missing gain\(s\) \['omega_c'\]"):

@@ -113,3 +113,47 @@ def add_rhmpc_arguments(parser) -> None:
 def rhmpc_options(args) -> dict:
     """The Config fields of the rhmpc options given on the command line."""
     return {field: getattr(args, name) for name, field in _RHMPC_OPTIONS if getattr(args, name, None) is not None}
+
+
+def add_scenario_arguments(parser) -> None:
+    """--scenario, --knob, --outer-feedback, --z0-mode and --force-law (MODEL.md §9), shared by
+    simulate and mc; `scenario_options(args)` turns them into a Family and Config fields."""
+    from legjax.config import FORCE_LAWS, OUTER_FEEDBACK, Z0_MODES
+    from legjax.scenarios import FAMILIES
+
+    parser.add_argument("--scenario", default=None, choices=tuple(FAMILIES),
+                        help="scenario family (MODEL.md §9): paper (the default: the paper's one scenario) or realistic; "
+                             "each rollout draws its knobs from its key")  # fmt: skip
+    parser.add_argument("--knob", action="append", default=[], metavar="NAME=LO:HI|NAME=VALUE",
+                        help="override a knob of the scenario family: a range, a fixed value, noise=on|off or "
+                             "force_sensor=KIND (repeatable)")  # fmt: skip
+    parser.add_argument("--outer-feedback", default=None, choices=OUTER_FEEDBACK,
+                        help="sp: 'cut' feeds the LESO the predictor's output alone (default on)")
+    parser.add_argument("--z0-mode", default=None, choices=Z0_MODES,
+                        help="LADRC schemes: the LESO's initial state, absolute ẑ(0) = z0 (the default) or relative to its first "
+                             "measurement")  # fmt: skip
+    parser.add_argument("--force-law", default=None, choices=FORCE_LAWS,
+                        help="SMC force law: proportional (Eq. 19, the default) or integral (adds K_i of the gains)")
+
+
+def scenario_options(args):
+    """(Family or None, Config fields) from the arguments of `add_scenario_arguments` (and
+    --force-sensor, where the command has it: an explicit --force-sensor wins over the family's).
+
+    The Family is None when neither --scenario nor --knob was given: the paper's scenario on the
+    command's own path, as before scenarios existed. ValueError names a bad knob."""
+    import dataclasses
+
+    from legjax.config import FORCE_SENSORS
+    from legjax.scenarios import family, parse_knob
+
+    knobs = dict(parse_knob(text) for text in args.knob)
+    fam = None
+    if args.scenario is not None or knobs:
+        fam = family(args.scenario or "paper", **knobs)
+        if fam.force_sensor is not None and fam.force_sensor not in FORCE_SENSORS:
+            raise ValueError(f"--knob force_sensor={fam.force_sensor!r} is not one of {list(FORCE_SENSORS)}")
+        if getattr(args, "force_sensor", None) is not None:
+            fam = dataclasses.replace(fam, force_sensor=args.force_sensor)
+    fields = {name: getattr(args, name) for name in ("outer_feedback", "z0_mode", "force_law") if getattr(args, name) is not None}
+    return fam, fields

@@ -2,6 +2,8 @@
 process or many (`legjax.cluster`, docs/scaling.md).
 
 Example: python -m legjax.mc --scheme sp --n 1024 --seed 0 --mismatch 0.2 --delay 0:3:0.25 --out mc-sp
+         python -m legjax.mc --scheme sp --predictor model --scenario realistic --n 256 --out mc-sp-realistic
+         python -m legjax.mc --scheme sp --predictor model --corners --mismatch 0.2 --delay-mismatch 0.2
 On a CPU each core is one XLA host device (unless XLA_FLAGS sets
 --xla_force_host_platform_device_count itself).
 
@@ -9,6 +11,11 @@ Writes into --out DIR: study.json (the study, first), chunks/ as the chunks fini
 samples.npz, summary.csv, the plots and summary.json last; chunks/ is removed once samples.npz
 holds every sample. A study that stops early keeps its finished chunks: `--resume DIR` computes
 only the rest, and gives the samples an uninterrupted run would have.
+
+--scenario FAMILY (MODEL.md §9, with --knob overrides) draws each sample's knobs from its key;
+--corners runs the corner set instead (64 rollouts: every plant factor at 1 ± --mismatch, the true
+delay at D'·(1 ± --delay-mismatch), the rest the paper's). Either adds the settled metrics
+(t ≥ min(10 s, T/2)), and samples.npz then holds each sample's knobs (knob_<name>) and true delay.
 """
 
 import json
@@ -23,11 +30,13 @@ from legjax._cli import (
     add_force_sensor_arguments,
     add_rhmpc_arguments,
     add_saturation_argument,
+    add_scenario_arguments,
     announce_float64,
     check_out_dir,
     cpu_count,
     fail,
     rhmpc_options,
+    scenario_options,
     start_jax,
 )
 from legjax.cluster import CLUSTER_FLAGS, add_cluster_arguments
@@ -46,15 +55,20 @@ def _parser() -> ArgumentParser:
 
     p = ArgumentParser(prog=PROG, description="Monte Carlo study of one control scheme over disturbances, plant mismatch and delays.")
     p.add_argument("--scheme", default=None, choices=SCHEMES, help="control scheme (required unless --resume)")
-    p.add_argument("--n", type=int, default=256, help="rollouts per delay (default 256)")
+    p.add_argument("--n", type=int, default=None, help="rollouts per delay (default 256; the corner set has 64)")
     p.add_argument("--seed", type=int, default=0, help="study seed; sample i uses fold_in(PRNGKey(seed), i)")
     p.add_argument("--disturbance", default="uniform", choices=DISTURBANCES)
-    p.add_argument("--mismatch", type=float, default=0.0, help="scale each true p_i by U(1−m, 1+m) (default 0)")
+    p.add_argument("--mismatch", type=float, default=None,
+                   help="scale each true p_i by U(1−m, 1+m) (default 0); with --corners, the corner plants' 1 ± m (default 0.2)")
+    p.add_argument("--corners", action="store_true",
+                   help="the corner set of MODEL.md §9: 2^5 plants at 1 ± --mismatch times the true delay at D'·(1 ± --delay-mismatch)")
+    p.add_argument("--delay-mismatch", type=float, default=None, help="with --corners: the true delays D'·(1 ± r) (default 0.2)")
     p.add_argument("--delay", default=None, help="sensor delay (s) or grid START:STOP:STEP or a,b,c")
     p.add_argument("--predictor", default="oracle", choices=PREDICTORS)
     add_saturation_argument(p)
     p.add_argument("--gains", default=None, help="JSON gains file (e.g. a tuning run's gains.json)")
-    add_force_sensor_arguments(p)
+    add_force_sensor_arguments(p, default=None, default_text="the scenario's, else ideal")
+    add_scenario_arguments(p)
     add_rhmpc_arguments(p)
     p.add_argument("--T", type=float, default=30.0)
     p.add_argument("--dt", type=float, default=0.001)
@@ -71,6 +85,9 @@ def _parser() -> ArgumentParser:
 # Options that define the study (recorded in study.json, and taken from it by --resume).
 _STUDY_OPTIONS = ("scheme", "n", "seed", "disturbance", "mismatch", "delay", "predictor", "saturation", "gains", "force_sensor",
                   "force_bandwidth", "horizon", "moves", "interval", "qp_iterations", "T", "dt", "chunk")  # fmt: skip
+# Options recorded since scenarios (a study.json without them is a study without a scenario).
+_SCENARIO_OPTIONS = {"scenario": None, "knob": [], "outer_feedback": None, "z0_mode": None, "force_law": None, "corners": False,
+                     "delay_mismatch": None}  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -94,6 +111,8 @@ def main(argv: list[str] | None = None) -> int:
             recorded = _read_study(out)
             for name in _STUDY_OPTIONS:
                 setattr(args, name, recorded["options"][name])
+            for name, default in _SCENARIO_OPTIONS.items():
+                setattr(args, name, recorded["options"].get(name, default))
         elif args.scheme is None:
             raise ValueError("the following arguments are required: --scheme (or --resume DIR)")
         else:
@@ -121,6 +140,9 @@ def _study(args):
     from legjax.run import configure
     from legjax.studies.montecarlo import Study, parse_grid
 
+    fam, fields = _scenario(args)
+    if args.force_sensor is not None:
+        fields["force_sensor"] = args.force_sensor
     grid = parse_grid(args.delay) if args.delay is not None else None
     if args.chunk is None:
         args.chunk = CPU_CHUNK if jax.default_backend() == "cpu" else ACCELERATOR_CHUNK
@@ -130,11 +152,47 @@ def _study(args):
         args.gains = load_gains_file(args.gains, args.scheme)  # the values, so that study.json holds them
     config, params = configure(
         args.scheme, disturbance=args.disturbance, T=args.T, dt=args.dt, delay=max(grid) if grid else None,
-        saturation=args.saturation, predictor=args.predictor, gains=args.gains, force_sensor=args.force_sensor,
-        force_bandwidth=args.force_bandwidth, **rhmpc_options(args),
+        saturation=args.saturation, predictor=args.predictor, gains=args.gains, force_bandwidth=args.force_bandwidth,
+        scenario=fam, **fields, **rhmpc_options(args),
     )  # fmt: skip
     validate(config, params)
-    return Study(config, params, n=args.n, seed=args.seed, mismatch=args.mismatch, delays=grid, chunk=args.chunk)
+    return Study(config, params, n=args.n, seed=args.seed, mismatch=0.0 if args.corners else args.mismatch, delays=grid,
+                 chunk=args.chunk, scenario=fam, corners=args.corners)  # fmt: skip
+
+
+def _scenario(args):
+    """The study's scenario Family (or None) and Config fields; resolves --n, --mismatch and
+    --delay-mismatch in args (study.json records the values used). ValueError for a bad mix."""
+    import dataclasses
+
+    from legjax.plant import default_plant
+    from legjax.scenarios import PAPER
+    from legjax.studies.montecarlo import N_CORNERS, check_mismatch
+
+    fam, fields = scenario_options(args)
+    if not args.corners:
+        if args.delay_mismatch is not None:
+            raise ValueError("--delay-mismatch sets the corner set's true delays (with --corners); a scenario varies the true delay "
+                             "with --knob delay_factor=LO:HI")  # fmt: skip
+        args.n = 256 if args.n is None else args.n
+        args.mismatch = 0.0 if args.mismatch is None else args.mismatch
+        if args.mismatch and fam is not None and (fam.name != "paper" or fam.plant_factors != (1.0, 1.0)):
+            raise ValueError(f"--mismatch applies to the paper scenario; the {fam.name!r} family draws the true plant itself "
+                             "(set its range with --knob plant_factors=LO:HI)")  # fmt: skip
+        return fam, fields
+    if args.scenario not in (None, "paper") or args.knob:
+        given = ([f"--scenario {args.scenario}"] if args.scenario not in (None, "paper") else []) + [f"--knob {k}" for k in args.knob]
+        raise ValueError(f"--corners keeps every knob but the plant and delay factors at the paper's values (MODEL.md §9); drop {given}")
+    if args.n not in (None, N_CORNERS):
+        raise ValueError(f"--n {args.n}: the corner set is {N_CORNERS} rollouts (2^5 plants × 2 delays); drop --n")
+    m = 0.2 if args.mismatch is None else args.mismatch
+    r = 0.2 if args.delay_mismatch is None else args.delay_mismatch
+    check_mismatch(m, default_plant().p)
+    if not 0.0 <= r < 1.0:
+        raise ValueError(f"--delay-mismatch {r!r} must be in [0, 1): the corner delays are D'·(1 ± r)")
+    args.n, args.mismatch, args.delay_mismatch = N_CORNERS, m, r
+    fam = dataclasses.replace(PAPER, plant_factors=(1.0 - m, 1.0 + m), delay_factor=(1.0 - r, 1.0 + r), force_sensor=args.force_sensor)
+    return fam, fields
 
 
 def _read_study(out: Path) -> dict:
@@ -190,7 +248,7 @@ def _run(study, out: Path, args, argv) -> int:
     from legjax.config import PAPER_NAMES
     from legjax.io import save_npz, temporaries, write_csv, write_json
     from legjax.studies import plots
-    from legjax.studies.montecarlo import assemble, fingerprint, run_chunks, study_chunks, study_delays, summarise
+    from legjax.studies.montecarlo import assemble, fingerprint, headline, run_chunks, study_chunks, study_delays, summarise
     from legjax.studies.store import ChunkStore
 
     me, processes = cluster.process_index(), cluster.process_count()
@@ -215,7 +273,7 @@ def _run(study, out: Path, args, argv) -> int:
                 (out / name).unlink(missing_ok=True)
             store.remove()
             write_json(out / STUDY_FILE, {"format": STUDY_FORMAT, "fingerprint": stamp, "command": command,
-                                          "options": {name: getattr(args, name) for name in _STUDY_OPTIONS}})  # fmt: skip
+                                          "options": {name: getattr(args, name) for name in (*_STUDY_OPTIONS, *_SCENARIO_OPTIONS)}})  # fmt: skip
     cluster.barrier("legjax.mc: study.json written")
     if me != 0:
         _check_same_study(out, stamp, me)
@@ -228,7 +286,8 @@ def _run(study, out: Path, args, argv) -> int:
         announce_float64()
         where = f"{len(jax.devices())} device(s) in {processes} processes" if processes > 1 else f"{len(devices)} device(s)"
         resumed = f", {len(chunks) - len(todo)} already on disk" if len(todo) < len(chunks) else ""
-        print(f"legjax.mc: {study.config.scheme}, {rollouts}/{study.n * len(study_delays(study))} rollouts of "
+        what = "" if study.scenario is None else (", the corner set" if study.corners else f", {study.scenario.name} scenarios")
+        print(f"legjax.mc: {study.config.scheme}{what}, {rollouts}/{study.n * len(study_delays(study))} rollouts of "
               f"{study.config.T:g} s to run in {len(chunks)} chunks of {study.chunk}{resumed}, over {where} ({devices[0].platform})",
               file=sys.stderr, flush=True)  # fmt: skip
     started = time.perf_counter()
@@ -259,6 +318,8 @@ def _run(study, out: Path, args, argv) -> int:
     save_npz(out / "samples.npz", {k: v for k, v in samples.items() if not k.startswith("band_")})
     write_csv(out / "summary.csv", rows)
     title = f"{PAPER_NAMES[study.config.scheme]}, {study.config.disturbance} disturbance"
+    if study.scenario is not None:
+        title += ", corner set" if study.corners else f", {study.scenario.name} scenarios"
     plots.plot_bands(out / "bands.png", samples, study.config.dt, title)
     plots.plot_histograms(out / "histograms.png", samples, title)
     if study.delays and len(study.delays) > 1:
@@ -267,8 +328,9 @@ def _run(study, out: Path, args, argv) -> int:
         "scheme": study.config.scheme, "n": study.n, "seed": study.seed, "mismatch": study.mismatch,
         "delays": list(study.delays) if study.delays else [float(study.params.sensor_delay)],
         "disturbance": study.config.disturbance, "chunk": study.chunk, "fingerprint": stamp, "command": command,
-        "processes": processes, "devices": [str(d) for d in jax.devices()], "resumed_chunks": len(chunks) - len(todo),
-        "elapsed_s": elapsed, "summary": rows,
+        "scenario": None if study.scenario is None else study.scenario.describe(), "corners": study.corners,
+        "t_settle": study.t_settle, "processes": processes, "devices": [str(d) for d in jax.devices()],
+        "resumed_chunks": len(chunks) - len(todo), "elapsed_s": elapsed, "headline": headline(rows), "summary": rows,
     })  # fmt: skip: the last file written; its presence means the study is finished
     store.remove()
     for D in np.unique(samples["delay"]):

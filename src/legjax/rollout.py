@@ -228,8 +228,14 @@ def _initial_state(config: Config, params: Params, pre: _Precomputed, noise0=Non
             y_hat0 = source0
         if n_sensor:
             updates["predictor_buffer"] = delay_line.delay_init(n_sensor, y_hat0)
+        # ŷ(0) as the LESO sees it (k_pv's blend) and its first measurement, Eq. (31) at t = 0 where the
+        # predictor's delay line still holds ŷ(0): ŷ_seen(0) + (y(0) − ŷ(0)), written y(0) + (ŷ_seen(0) − ŷ(0))
+        # so that it is y(0) bit for bit where the blend vanishes (k_pv = 0, or S' of unit DC gain).
+        y_hat_seen0 = y_hat0 + params.gains.k_pv * (source0 - y_hat0) if config.sensor else y_hat0
         if config.outer_feedback == "cut":
-            first_measurement = y_hat0 + params.gains.k_pv * (source0 - y_hat0) if config.sensor else y_hat0
+            first_measurement = y_hat_seen0
+        else:
+            first_measurement = first_measurement + (y_hat_seen0 - y_hat0)
     if config.z0_mode == "relative":  # ẑ1(0) = y(0) + z0_1: the LESO starts at its first measurement
         z0 = (first_measurement + z0[0],) + tuple(z0[1:])
     updates["z"] = z0

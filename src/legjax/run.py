@@ -1,12 +1,13 @@
 """The Python counterpart of `python -m legjax.simulate`: one call, checked inputs, metrics out."""
 
+import dataclasses
 import os
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from legjax.config import LADRC_SCHEMES, Config, Params, default_params, gains_from_dict
+from legjax.config import _DELAY_SCHEMES, LADRC_SCHEMES, Config, Params, default_params, gains_from_dict
 from legjax.io import load_gains_file
 from legjax.metrics import compute_metrics, metrics_to_json
 from legjax.rollout import Trajectory, rollout
@@ -17,6 +18,46 @@ class Run(NamedTuple):
     params: Params
     trajectory: Trajectory
     metrics: dict[str, Any]  # plain Python numbers, as `python -m legjax.simulate` prints them
+    knobs: Any = None  # the scenario's legjax.scenarios.Knobs (None: no scenario)
+
+
+def scenario_family(scenario=None, knobs: dict | None = None):
+    """The scenario Family of `scenario` (a name of legjax.scenarios.FAMILIES or a Family) with
+    `knobs` overriding its knobs ({name: value or (lo, hi)}, noise, force_sensor); None when both
+    are None (the paper's scenario, on the path without scenarios)."""
+    from legjax.scenarios import Family, family
+
+    if knobs is not None and not isinstance(knobs, dict):
+        raise ValueError(f"knobs={knobs!r} must be a mapping of knob names to values or (lo, hi) ranges")
+    if scenario is None and not knobs:
+        return None
+    if isinstance(scenario, Family):  # family() checks and normalises the overrides
+        checked = family("paper", **(knobs or {}))
+        return dataclasses.replace(scenario, **{name: getattr(checked, name) for name in knobs or {}})
+    if scenario is not None and not isinstance(scenario, str):
+        raise ValueError(f"scenario={scenario!r} must be a family name or a legjax.scenarios.Family")
+    return family(scenario or "paper", **(knobs or {}))
+
+
+def settle_time(T: float) -> float:
+    """t_s of the settled metrics of a scenario run: MODEL.md §9's 10 s, or T/2 on a shorter
+    horizon (the tuning loss's rule)."""
+    from legjax.scenarios import SETTLE_TIME
+
+    return min(SETTLE_TIME, 0.5 * T)
+
+
+def nominal_delay(scheme: str, delay: float | None) -> float:
+    """The sensor delay D' the predictor assumes (s): `delay`, or the scheme's default."""
+    return float(delay) if delay is not None else (2.0 if scheme in _DELAY_SCHEMES else 0.0)
+
+
+def scenario_params(params: Params, fam, key: jax.Array):
+    """(params with the scenario drawn from `key` written in, its Knobs): MODEL.md §9."""
+    from legjax.scenarios import apply, draw
+
+    knobs = draw(fam, key, jnp.asarray(params.x0).dtype)
+    return apply(params, knobs, fam), knobs
 
 
 def _seed(seed) -> int:
@@ -37,6 +78,7 @@ def configure(
     predictor: str = "oracle",
     gains: dict | str | os.PathLike | None = None,
     force_bandwidth: float | None = None,
+    scenario=None,
     **options,
 ) -> tuple[Config, Params]:
     """Config and Params for a run, with every value checked (ValueError names the bad one).
@@ -47,6 +89,10 @@ def configure(
     gains: a mapping of every gain of the scheme, or the path of a JSON gains file. For the LADRC
       schemes the length of its ẑ(0) sets the LESO order N (N + 1 components) unless `order` is given.
     force_bandwidth: ω_f (rad/s) of the force sensor when force_sensor='lowpass' (default 200).
+    scenario: a legjax.scenarios.Family (or a family's name): the Config gets the static fields
+      it needs (`scenarios.config_options`: sensor errors, the load step, delay lines for its
+      longest true delay, its force sensing, unless force_sensor is given). The Params stay the
+      nominal ones: a rollout's knobs are drawn from its key (`scenario_params`, `run`, a study).
     options: further Config fields (order, sensor, leso, smc_reference, s_min, max_delay, …).
     """
     limit = None
@@ -59,6 +105,15 @@ def configure(
             raise ValueError(f"{name}={value!r} must be a number ≥ 0 (seconds)")
     if delay is not None and "max_delay" not in options and (delay > 0 or scheme in ("ladrc4", "sp")):
         options["max_delay"] = float(delay)
+    if scenario is not None:
+        from legjax.scenarios import config_options
+
+        fam = scenario_family(scenario)
+        for name, value in config_options(fam, nominal_delay(scheme, delay)).items():
+            if name == "max_delay":  # the delay lines hold the family's longest true delay
+                options["max_delay"] = max(value, options.get("max_delay") or 0.0)
+            elif name not in options:  # an explicit force_sensor wins over the family's
+                options[name] = value
     if control_delay and "max_control_delay" not in options:
         options["max_control_delay"] = float(control_delay)
     if isinstance(gains, (str, os.PathLike)):
@@ -85,12 +140,24 @@ def configure(
     return config, params
 
 
-def run(scheme: str, *, seed: int = 0, t_settle: float | None = None, **kwargs) -> Run:
+def run(scheme: str, *, seed: int = 0, t_settle: float | None = None, scenario=None, knobs: dict | None = None, **kwargs) -> Run:
     """Simulate one scheme (see `configure` for the arguments) and compute its metrics (MODEL.md §7),
-    with the ``_settled`` ones over t ≥ t_settle where it is given."""
+    with the ``_settled`` ones over t ≥ t_settle where it is given.
+
+    scenario, knobs: a scenario family (MODEL.md §9; a name or a legjax.scenarios.Family) and
+    overrides of its knobs ({name: value or (lo, hi)}, see `scenario_family`). The rollout's
+    knobs are `scenarios.draw(family, PRNGKey(seed))` (returned as `Run.knobs`), the rollout's key
+    is PRNGKey(seed) too, and t_settle defaults to `settle_time(T)`. Without either the run is
+    the one without scenarios, bit for bit."""
     key = jax.random.PRNGKey(_seed(seed))
-    config, params = configure(scheme, **kwargs)
+    fam = scenario_family(scenario, knobs)
+    config, params = configure(scheme, scenario=fam, **kwargs)
+    drawn = None
+    if fam is not None:
+        params, drawn = scenario_params(params, fam, key)
+        if t_settle is None:
+            t_settle = settle_time(config.T)
     if t_settle is not None and not (isinstance(t_settle, (int, float)) and 0.0 <= t_settle < config.T):
         raise ValueError(f"t_settle={t_settle!r} must be a time in [0, T={config.T!r}) s")
     traj = rollout(config, params, key)
-    return Run(config, params, traj, metrics_to_json(compute_metrics(traj, config.dt, t_settle)))
+    return Run(config, params, traj, metrics_to_json(compute_metrics(traj, config.dt, t_settle)), drawn)

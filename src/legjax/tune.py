@@ -27,7 +27,7 @@ from legjax._cli import (
 )
 
 PROG = "python -m legjax.tune"
-OWN_FILES = ("run.json", "history.csv", "gains.json", "heldout.csv", "heldout_conditions.csv", "before_after.png", "loss.png")
+OWN_FILES = ("run.json", "history.csv", "gains.json", "heldout.csv", "heldout_conditions.csv", "heldout_scenarios.csv", "before_after.png", "loss.png")
 RUN_FORMAT = "legjax-tune-run/1"
 
 
@@ -50,16 +50,27 @@ def _parser() -> ArgumentParser:
     p.add_argument("--dt", type=float, default=0.001, help="step in s (default 0.001)")
     p.add_argument("--seed", type=int, default=0, help="seed: training seeds 1000·seed + 0…batch−1, held-out 1000·seed + 500…")
     p.add_argument("--batch", type=int, default=None, help="training rollouts per step (default 8 for sp, else 4)")
-    p.add_argument("--test", type=int, default=16, help="held-out disturbances (default 16)")
-    p.add_argument("--steps", type=int, default=80, help="optimiser steps in all (default 80)")
+    p.add_argument("--test", type=int, default=None, help="held-out disturbances or scenarios (default 256 for sp, else 16)")
+    p.add_argument("--steps", type=int, default=None, help="optimiser steps in all (default 50 for sp, else 80)")
     p.add_argument("--short-T", type=float, default=10.0, help="horizon of the first stage in s (default 10)")
-    p.add_argument("--short-steps", type=int, default=40, help="steps on the short horizon first (default 40; 0 to skip)")
+    p.add_argument("--short-steps", type=int, default=None, help="steps on the short horizon first (default 35 for sp, else 40; 0 to skip)")
     p.add_argument("--lr", type=float, default=0.05, help="Adam learning rate on the log-gains (default 0.05)")
     p.add_argument("--clip", type=float, default=1.0, help="global gradient-norm clip (default 1)")
-    p.add_argument("--patience", type=int, default=15, help="early stopping patience in full-horizon steps (default 15)")
+    p.add_argument("--patience", type=int, default=None, help="early stopping patience in full-horizon steps (default 8 for sp, else 15)")
     p.add_argument("--mode", default=None, choices=("reverse", "forward"),
                    help="gradient mode (default forward: faster for the default gains, memory independent of T; reverse for rhmpc)")
-    p.add_argument("--weights", default="1,1,1", help="weights of ISE_θ1, ISE_f and the torque penalty (default 1,1,1)")
+    p.add_argument("--weights", default=None, help="weights of ISE_θ1, ISE_f, the torque penalty and (optional 4th) the settled ISE_θ1 "
+                   "(default 1,1,1,1 for sp, else 1,1,1)")
+    p.add_argument("--scenario", default=None, choices=("paper", "realistic"),
+                   help="scenario family of training and held-out rollouts (MODEL.md §9; default realistic for sp, else paper)")
+    p.add_argument("--knob", action="append", default=[], metavar="NAME=LO:HI", help="override a scenario knob's range or value (repeatable)")
+    p.add_argument("--z0-mode", default=None, choices=("absolute", "relative"),
+                   help="LESO initial state: the paper's absolute ẑ(0) or relative to the first measurement (default relative for sp)")
+    p.add_argument("--force-law", default=None, choices=("proportional", "integral"),
+                   help="SMC force law: the paper's proportional (Eq. 19) or with the tunable integral term K_i (default integral for sp)")
+    p.add_argument("--baseline-smc", default=None, metavar="GAINS.json",
+                   help="tuned smc gains to set beside the result in the scenario evaluation (the ablation 'SMC alone')")
+    p.add_argument("--no-adversary", action="store_true", help="skip the gradient search for the worst scenario")
     p.add_argument("--order", type=int, default=None, help="LESO order N of ladrc/ladrc4/sp (default 2 for ladrc and sp, 4 for ladrc4)")
     p.add_argument("--aggregate", default="mean", help="loss over the training rollouts: 'mean' or 'cvar:α', the mean of the worst α fraction (default mean)")
     p.add_argument("--starts", type=int, default=None, help="multi-start population size around Table 2 (default 64; 1: Table 2 alone)")
@@ -82,12 +93,17 @@ def _parser() -> ArgumentParser:
 def _options_from_args(args):
     from legjax.tuning import TuneOptions
 
-    try:
-        weights = tuple(float(w) for w in args.weights.split(","))
-    except ValueError:
-        raise ValueError(f"--weights {args.weights!r} must be three comma-separated numbers") from None
-    if len(weights) != 3:
-        raise ValueError(f"--weights {args.weights!r} must be three comma-separated numbers")
+    weights = None
+    if args.weights is not None:
+        try:
+            weights = tuple(float(w) for w in args.weights.split(","))
+        except ValueError:
+            raise ValueError(f"--weights {args.weights!r} must be three or four comma-separated numbers") from None
+        if len(weights) not in (3, 4):
+            raise ValueError(f"--weights {args.weights!r} must be three or four comma-separated numbers")
+    from legjax.scenarios import parse_knob
+
+    knobs = tuple(parse_knob(item) for item in args.knob)
     bounds = []
     for item in args.bound:
         try:
@@ -108,7 +124,9 @@ def _options_from_args(args):
         patience=args.patience, mode=args.mode, weights=weights, checkpoint_every=args.checkpoint_every,
         mismatch=args.mismatch, delay_mismatch=args.delay_mismatch, order=args.order, aggregate=args.aggregate, starts=args.starts, keep=args.keep,
         spread=args.spread, population_steps=args.population_steps, force_sensor=args.force_sensor,
-        force_bandwidth=args.force_bandwidth, conditions=not args.no_conditions,
+        force_bandwidth=args.force_bandwidth, conditions=not args.no_conditions, scenario=args.scenario,
+        knobs=knobs or None, z0_mode=args.z0_mode, force_law=args.force_law, baseline_smc=args.baseline_smc,
+        adversary=False if args.no_adversary else None,
     )  # fmt: skip
     return options
 
@@ -126,6 +144,7 @@ def _options_from_json(data: dict):
     values["tune"] = tuple(values["tune"]) if values.get("tune") is not None else None
     values["bounds"] = tuple(tuple(b) for b in values.get("bounds", ()))
     values["weights"] = tuple(values["weights"])
+    values["knobs"] = tuple((name, tuple(v) if isinstance(v, list) else v) for name, v in values.get("knobs", ()))
     return TuneOptions(**values)
 
 
@@ -335,7 +354,8 @@ def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, say: _Say,
                 out.rmdir()
             raise
     labels = ", ".join(tuner.space.labels)
-    say(f"legjax.tune: {options.scheme}, tuning {labels} on {options.batch} {options.disturbance} disturbances; "
+    what = f"{options.scenario} scenarios (MODEL.md §9)" if options.scenario_varies else f"{options.disturbance} disturbances"
+    say(f"legjax.tune: {options.scheme}, tuning {labels} on {options.batch} {what}; "
          f"{options.short_steps} steps at T = {options.short_T:g} s, then up to {options.steps - options.short_steps} at T = {options.T:g} s; "
         f"{options.mode}-mode gradients (the first step of each stage compiles)")  # fmt: skip
 
@@ -363,6 +383,59 @@ def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, say: _Say,
     return _finish(tuner, state, out, time.perf_counter() - started, say)
 
 
+def _scenario_evaluation(tuner, tuned, out: Path, say) -> dict:
+    """Held-out scenarios and corners for the tuned gains and the ablations, then the adversary;
+    printed, and written to heldout_scenarios.csv (one row per controller and set)."""
+    from legjax.io import write_csv
+    from legjax.tuning.evaluation import evaluate, flat_rows, format_rows
+
+    options = tuner.options
+    evaluation = evaluate(tuner, tuned, say)
+    print(format_rows(evaluation["rows"]))
+    write_csv(out / "heldout_scenarios.csv", flat_rows(evaluation["rows"]))
+    raw = evaluation["raw"]["held-out"]
+    scores = np.where(raw["diverged"], np.inf, raw["ise_theta1_settled"])
+    evaluation["random_worst"] = {"metric": "ise_theta1_settled", "value": float(np.max(scores)), "index": int(np.argmax(scores))}
+    evaluation["adversary"] = None
+    if options.adversary:
+        from legjax.studies.adversary import worst_case
+
+        say("legjax.tune: searching the worst scenario by gradient ascent on the plant, delay, bias and load knobs")
+        heldout = evaluation["heldout"]
+        params = tuner.params._replace(gains=tuned)
+        worst = worst_case(tuner.config, params, options.family, heldout.keys, heldout.knobs, scores, progress=say)
+        evaluation["adversary"] = worst
+        state = "diverges" if worst["diverged"] else f"{worst['metric']} {worst['value']:.4g}"
+        print(f"worst case found by gradient (from held-out scenario {worst['start_index']}): {state}; "
+              f"worst random draw {evaluation['random_worst']['value']:.4g}; knobs {json.dumps(worst['knobs'])}")
+    return evaluation
+
+
+def _plot_scenario(tuner, tuned, evaluation, path: Path, limit) -> None:
+    """Table 2 in a fair setting (the paper's structure under ideal force sensing) and the tuned
+    gains, over the first held-out scenario, its knobs in the title."""
+    import jax
+
+    from legjax.rollout import rollout
+    from legjax.scenarios import apply
+    from legjax.tuning.evaluation import variants
+    from legjax.tuning.report import plot_before_after
+
+    heldout = evaluation["heldout"]
+    knobs = jax.tree_util.tree_map(lambda v: v[0], heldout.knobs)
+    key = heldout.keys[0]
+    found = variants(tuner, tuned)
+    base_config, base_params = found["Table 2, ideal force sensing"] if "Table 2, ideal force sensing" in found else found["tuned"]
+    base = rollout(base_config, apply(base_params, knobs), key)
+    tuned_traj = rollout(tuner.config, apply(tuner.params._replace(gains=tuned), knobs), key)
+    k = {n: np.asarray(v) for n, v in knobs._asdict().items()}
+    title = (f"held-out scenario 0: θ1(0)={float(k['theta1_0']):.2f}, a={float(k['ref_amplitude']):.2f}, ω={float(k['ref_omega']):.2f}, "
+             f"A={float(k['disturbance_amplitude']):.1f} N·m, load={np.round(k['load'], 1).tolist()} @ {float(k['load_time']):.1f} s,\n"
+             f"bias={float(k['encoder_bias']):+.3f} rad, p×{np.round(k['plant_factors'], 2).tolist()}, D={float(k['delay_factor']) * tuner.options.nominal_delay:.2f} s; "
+             f"Table 2 with ideal force sensing (dashed) vs tuned ({tuner.config.force_sensor})")  # fmt: skip
+    plot_before_after(path, base, tuned_traj, limit, title, "Table 2 (ideal f)", zoom_force=True)
+
+
 def _finish(tuner, state, out: Path, elapsed: float, say: _Say) -> int:
     import dataclasses
 
@@ -386,26 +459,33 @@ def _finish(tuner, state, out: Path, elapsed: float, say: _Say) -> int:
     options = tuner.options
     tuned = tuner.space.decode(jnp.asarray(state.best_phi), tuner.params.gains)
     baseline = "hand-set" if options.scheme == "rhmpc" else "Table 2"  # rhmpc is not in the paper
-    say(f"legjax.tune: evaluating {baseline} and tuned gains on {options.test} held-out seeds")
+    what = f"{options.scenario} scenarios" if options.scenario_varies else "seeds"
+    say(f"legjax.tune: evaluating {baseline} and tuned gains on {options.test} held-out {what}")
     results = held_out(tuner, tuned)
     rows = table_rows(results)
     print(format_table(rows, options.test))
     write_csv(out / "heldout.csv", rows)
     condition_rows = None
-    if options.conditions:
+    evaluation = None
+    if options.scenario_varies:  # MODEL.md §9's protocol: held-out scenarios, corners, ablations, the worst case
+        evaluation = _scenario_evaluation(tuner, tuned, out, say)
+    elif options.conditions:
         say(f"legjax.tune: evaluating both under the held-out conditions (mismatch: {MISMATCH_DRAWS} plants)")
         condition_rows = held_out_conditions(tuner, tuned)
         print(format_conditions(condition_rows, baseline))
         write_csv(out / "heldout_conditions.csv", condition_rows)
-    key = jax.random.PRNGKey(options.test_seeds[0])
-    # "Before" is the paper's Table 2 in the paper's structure (its LESO order, k_pv = 0), under
-    # the run's conditions: what the tuning improves on, even where the search started elsewhere.
-    paper_config, paper_params = dataclasses.replace(options, order=None, delay_mismatch=0.0).setup(options.T)
-    base_traj = rollout(paper_config, paper_params._replace(gains=default_params(paper_config).gains), key)
-    tuned_traj = rollout(tuner.config, tuner.params._replace(gains=tuned), key)
     limit = float(tuner.params.torque_limit) if tuner.config.saturation else None
-    title = f"{PAPER_NAMES[options.scheme]}: {baseline} vs tuned, held-out seed {options.test_seeds[0]}, {tuner.config.force_sensor} force sensing"
-    plot_before_after(out / "before_after.png", base_traj, tuned_traj, limit, title, baseline)
+    if evaluation is not None:
+        _plot_scenario(tuner, tuned, evaluation, out / "before_after.png", limit)
+    else:
+        key = jax.random.PRNGKey(options.test_seeds[0])
+        # "Before" is the paper's Table 2 in the paper's structure (its LESO order, k_pv = 0), under
+        # the run's conditions: what the tuning improves on, even where the search started elsewhere.
+        paper_config, paper_params = dataclasses.replace(options, order=None, delay_mismatch=0.0).setup(options.T)
+        base_traj = rollout(paper_config, paper_params._replace(gains=default_params(paper_config).gains), key)
+        tuned_traj = rollout(tuner.config, tuner.params._replace(gains=tuned), key)
+        title = f"{PAPER_NAMES[options.scheme]}: {baseline} vs tuned, held-out seed {options.test_seeds[0]}, {tuner.config.force_sensor} force sensing"
+        plot_before_after(out / "before_after.png", base_traj, tuned_traj, limit, title, baseline)
     plot_history(out / "loss.png", state.history, f"{options.scheme}: training loss", baseline)
     # gains.json comes last: its presence means the run finished, so an interrupted one resumes.
     run_info = json.loads((out / "run.json").read_text())
@@ -422,6 +502,7 @@ def _finish(tuner, state, out: Path, elapsed: float, say: _Say) -> int:
         },
         "heldout_diverged": {"baseline": int(np.sum(results["baseline"]["diverged"])), "tuned": int(np.sum(results["tuned"]["diverged"]))},
         "heldout_conditions": condition_rows,
+        "scenario_evaluation": None if evaluation is None else {k: evaluation[k] for k in ("rows", "adversary", "random_worst")},
         "population": state.population,
         "notes": tuner.notes,
         "train_seeds": options.train_seeds, "test_seeds": options.test_seeds,

@@ -6,6 +6,15 @@ scales each p_j of the *true* plant by an independent U(1 − m, 1 + m) factor d
 so the two never share bits); the controllers keep the nominal p. With a delay grid every sample runs at
 every delay (the same draws at each delay, so the delay is the only thing that changes).
 
+With a scenario family (`Study.scenario`, MODEL.md §9) sample i also draws its knobs,
+`scenarios.draw(family, fold_in(PRNGKey(seed), i))`: its initial state, references, disturbance
+amplitude, load step, encoder bias, true plant (p = nominal p × plant_factors) and true sensor
+delay (D'·delay_factor, D' the predictor's delay: the study's delay or grid entry). With
+`Study.corners` the knobs are instead MODEL.md §9's corner set (`scenarios.corner_knobs`, sample i
+the i-th of its 64 rows, the plant and delay factors at the family's bounds). The knobs a family
+fixes stay constants of the chunk program; the ones it varies are per-sample inputs (a varying
+delay factor makes each delay-line read a gather, docs/performance.md §7).
+
 The work is cut into chunks of `Study.chunk` samples at one delay (`study_chunks`), a layout set by
 the study alone. Each chunk is one device's batch of exactly that many rows, so sample i's metrics
 are a function of (study, i): the same bits whether one device, eight, or several processes
@@ -24,6 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from legjax import scenarios
 from legjax.config import Config, Params
 from legjax.disturbance import DELAY_STREAM, PLANT_STREAM
 from legjax.metrics import rollout_metrics
@@ -31,6 +41,9 @@ from legjax.metrics import rollout_metrics
 # e_θ1(t) and e_f(t) are kept on a coarser grid for the percentile bands (every BAND_STRIDE steps).
 BAND_STRIDE = 100
 SUMMARY_PERCENTILES = (5, 50, 95)
+# The metrics summary.json leads with (`headline`): those the tuner's evaluation reports too.
+HEADLINE_METRICS = ("ise_theta1", "ise_theta1_settled", "ise_f", "peak_tau_commanded", "saturated_fraction")
+N_CORNERS = 64
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,7 +55,17 @@ class Study:
     mismatch: float = 0.0
     delays: tuple[float, ...] | None = None  # sensor delay grid (s); None keeps params.sensor_delay
     chunk: int = 128  # rollouts per device per call: the unit of work and of the chunk files (see Chunk)
-    t_settle: float | None = None  # also report metrics over t ≥ t_settle (metrics.compute_metrics)
+    t_settle: float | None = None  # also report metrics over t ≥ t_settle (metrics.compute_metrics); with a
+    # scenario, None means legjax.run.settle_time(T) (10 s, or T/2 on a shorter horizon)
+    scenario: scenarios.Family | None = None  # each sample's knobs drawn from this family (None: no knobs)
+    corners: bool = False  # the knobs are the corner set of the scenario's plant and delay factor bounds
+
+    @property
+    def varying(self) -> tuple[str, ...]:
+        """The knobs that differ between samples (per-sample inputs of the chunk program)."""
+        if self.scenario is None:
+            return ()
+        return tuple(name for name in scenarios.Knobs._fields if not self.scenario.fixed(name))
 
     def __post_init__(self):
         if isinstance(self.n, bool) or not isinstance(self.n, int) or self.n < 1:
@@ -61,8 +84,48 @@ class Study:
                 raise ValueError(f"delay grid reaches {max(self.delays)!r} s, longer than the horizon T={self.config.T!r} s")
             if max(self.delays) > self.config.max_delay + 1e-12:
                 raise ValueError(f"delay grid reaches {max(self.delays)!r} s beyond Config.max_delay={self.config.max_delay!r} s")
+        if self.scenario is not None or self.corners:
+            self._check_scenario()
         if self.t_settle is not None and not (isinstance(self.t_settle, (int, float)) and 0.0 <= self.t_settle < self.config.T):
             raise ValueError(f"t_settle={self.t_settle!r} must be a time in [0, T={self.config.T!r}) s")
+
+    def _check_scenario(self):
+        fam = self.scenario
+        if not isinstance(fam, scenarios.Family):
+            raise ValueError(f"scenario={fam!r} must be a legjax.scenarios.Family" + (" (corners need one)" if self.corners else ""))
+        if self.corners:
+            paper = dataclasses.replace(scenarios.PAPER, plant_factors=fam.plant_factors, delay_factor=fam.delay_factor,
+                                        force_sensor=fam.force_sensor)  # fmt: skip
+            if dataclasses.replace(fam, name="paper") != paper:
+                raise ValueError("the corner set keeps every knob but the plant and delay factors at the paper's values "
+                                 f"(MODEL.md §9); scenario {fam.name!r} changes others")  # fmt: skip
+            if self.n != N_CORNERS:
+                raise ValueError(f"n={self.n!r}: the corner set is {N_CORNERS} rollouts (2^5 plants × 2 delays)")
+        if self.mismatch and fam.plant_factors != (1.0, 1.0):
+            lo, hi = fam.plant_factors
+            raise ValueError(f"mismatch={self.mismatch!r} applies to the paper scenario's plant; the {fam.name!r} family draws "
+                             f"the true plant itself (plant_factors={lo:g}:{hi:g}; set them with --knob plant_factors=LO:HI)")  # fmt: skip
+        lo, hi = fam.plant_factors  # the worst plant: p1, p2 at lo, p3 at hi (mismatch_limit)
+        limit = mismatch_limit(np.asarray(self.params.nominal.p))
+        if max(1.0 - lo, hi - 1.0) >= limit:
+            raise ValueError(f"plant_factors={lo:g}:{hi:g} must stay within 1 ± {limit:.4g}: beyond, a true leg can have p1 + p2 ≤ 2·p3, "
+                             "where its reduced inertia M_L vanishes")  # fmt: skip
+        for name, needed in (("sensor_errors", fam.has_sensor_errors), ("load_step", fam.has_load)):
+            if needed and not getattr(self.config, name):
+                raise ValueError(f"scenario {fam.name!r} needs Config({name}=True) (legjax.scenarios.config_options)")
+        if fam.force_sensor is not None and fam.force_sensor != self.config.force_sensor:
+            raise ValueError(f"scenario {fam.name!r} senses the force with {fam.force_sensor!r}, the Config with {self.config.force_sensor!r}")
+        longest = max(study_delays(self)) * fam.delay_factor[1]
+        if longest > self.config.T:
+            raise ValueError(f"the longest true sensor delay, {longest:g} s (delay_factor up to {fam.delay_factor[1]:g}), is longer than "
+                             f"the horizon T={self.config.T!r} s")  # fmt: skip
+        if longest > self.config.max_delay + 1e-12:
+            raise ValueError(f"the longest true sensor delay, {longest:g} s (delay_factor up to {fam.delay_factor[1]:g}), exceeds "
+                             f"Config.max_delay={self.config.max_delay!r} s, the delay lines' capacity")  # fmt: skip
+        if self.t_settle is None:
+            from legjax.run import settle_time
+
+            object.__setattr__(self, "t_settle", settle_time(self.config.T))
 
 
 def parse_grid(text: str) -> tuple[float, ...]:
@@ -88,7 +151,35 @@ def parse_grid(text: str) -> tuple[float, ...]:
 
 def sample_inputs(study: Study, indices: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(disturbance keys, true-plant p) for sample indices."""
-    return _sample_inputs(jnp.asarray(study.seed, dtype=jnp.uint32), jnp.asarray(indices), study.params.plant.p, float(study.mismatch))
+    keys, p_true = _sample_inputs(jnp.asarray(study.seed, dtype=jnp.uint32), jnp.asarray(indices), study.params.plant.p, float(study.mismatch))
+    if study.scenario is not None and study.scenario.plant_factors != (1.0, 1.0):
+        p_true = _true_plants(jnp.asarray(study.params.nominal.p), sample_knobs(study, indices, keys).plant_factors)
+    return keys, p_true
+
+
+@jax.jit
+def _true_plants(p0, factors):
+    return p0[None, :] * factors  # as scenarios.apply writes the true plant
+
+
+def sample_knobs(study: Study, indices: jax.Array, keys: jax.Array | None = None) -> scenarios.Knobs:
+    """The scenario knobs of sample indices (a Knobs batch): the family's draw from each sample's
+    key, or the corner set's rows. A study without a scenario has none (ValueError)."""
+    if study.scenario is None:
+        raise ValueError("the study has no scenario family, hence no knobs")
+    indices = jnp.asarray(indices)
+    dtype = jnp.asarray(study.params.x0).dtype
+    if study.corners:
+        fam = study.scenario
+        return jax.tree_util.tree_map(lambda v: v[indices], scenarios.corner_knobs(fam.plant_factors, fam.delay_factor, dtype))
+    if keys is None:
+        keys = _sample_inputs(jnp.asarray(study.seed, dtype=jnp.uint32), indices, study.params.plant.p, 0.0)[0]
+    return _draw_knobs(study.scenario, jnp.asarray(keys), dtype)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 2))
+def _draw_knobs(fam: scenarios.Family, keys, dtype):
+    return jax.vmap(lambda key: scenarios.draw(fam, key, dtype))(keys)
 
 
 @functools.partial(jax.jit, static_argnums=3)  # jitted: a study draws once per chunk
@@ -142,6 +233,20 @@ def _one(config: Config, params: Params, key: jax.Array, p_true: jax.Array, dela
     return rollout_metrics(config, params, key, t_settle=t_settle, band_stride=BAND_STRIDE)
 
 
+def _one_scenario(study: Study, key: jax.Array, p_true: jax.Array, delay: jax.Array, varying: dict) -> dict:
+    """One rollout of a scenario study: the family's fixed knobs (constants) and the sample's
+    varying ones written into the Params (`scenarios.apply`), the predictor at D' = delay. The
+    true plant is p_true (nominal p × plant_factors, or a --mismatch draw for the paper's factors),
+    the true sensor delay D'·delay_factor."""
+    fam = study.scenario
+    knobs = scenarios.nominal_knobs(fam, jnp.asarray(study.params.x0).dtype)._replace(**varying)
+    params = scenarios.apply(study.params._replace(sensor_delay=delay, predictor_delay=delay), knobs, fam)
+    params = params._replace(plant=params.plant._replace(p=p_true))
+    if fam.delay_factor == (1.0, 1.0):
+        params = params._replace(sensor_delay=delay)
+    return rollout_metrics(study.config, params, key, t_settle=study.t_settle, band_stride=BAND_STRIDE)
+
+
 class Chunk(NamedTuple):
     """One unit of a study's work: samples [start, stop) at delay grid entry `delay_index`, which
     one device computes as a single batch of `Study.chunk` rows (the last chunk of a delay padded)."""
@@ -170,8 +275,9 @@ def study_chunks(study: Study) -> list[Chunk]:
 
 
 def make_chunk_fn(study: Study) -> Callable:
-    """A jitted (keys, p_true, delay) ↦ metrics of one chunk: a vmap over its `study.chunk` rows
-    at one delay, compiled as a one-device program for whichever device its inputs are on.
+    """A jitted (keys, p_true, delay[, varying knobs]) ↦ metrics of one chunk: a vmap over its
+    `study.chunk` rows at one delay, compiled as a one-device program for whichever device its
+    inputs are on. A scenario study takes the knobs its family varies as a dict of per-row arrays.
 
     Every chunk is this same program on a batch of the same shape, whichever device or process runs
     it, so a sample's bits do not depend on how many take part. (A batch sharded over a mesh is
@@ -179,7 +285,11 @@ def make_chunk_fn(study: Study) -> Callable:
     from the one-device program's in the last digits for blocks of up to 4 rows; docs/scaling.md.)
     The delay is one scalar per chunk, not one per rollout: a batched delay turns each delay-line
     read into a gather with per-rollout indices (11 s instead of 0.5 s for a 256-rollout sp chunk
-    sharded over 2 devices; docs/performance.md)."""
+    sharded over 2 devices; docs/performance.md); only a scenario whose delay factor varies has
+    one per rollout."""
+    if study.scenario is not None:
+        return jax.jit(jax.vmap(functools.partial(_one_scenario, study), in_axes=(0, 0, None, 0)))
+
     def one(key, p_true, delay):
         return _one(study.config, study.params, key, p_true, delay, study.t_settle)
 
@@ -213,15 +323,22 @@ def run_chunks(study: Study, chunks: Sequence[Chunk], devices=None,
         return results
     # Every chunk's inputs are drawn first, in one call (a few dozen bytes a sample): a draw queued
     # behind a running rollout on its device would hold up the dispatches that follow it.
-    keys, p_true = sample_inputs(study, jnp.asarray(np.concatenate([_padded_rows(c, study.chunk) for c in chunks])))
+    indices = jnp.asarray(np.concatenate([_padded_rows(c, study.chunk) for c in chunks]))
+    keys, p_true = sample_inputs(study, indices)
     keys, p_true = np.asarray(keys), np.asarray(p_true)
+    knobs = {}
+    if study.scenario is not None:
+        drawn = sample_knobs(study, indices, keys)
+        knobs = {name: np.asarray(getattr(drawn, name)) for name in study.varying}
     previous = []
     for r in range(0, len(chunks), len(devices)):
         current = []
         for slot, (c, device) in enumerate(zip(chunks[r : r + len(devices)], devices)):
             rows = slice((r + slot) * study.chunk, (r + slot + 1) * study.chunk)
-            args = jax.device_put((keys[rows], p_true[rows], np.asarray(delays[c.delay_index], dtype=p_true.dtype)), device)
-            current.append((c, fn(*args)))
+            args = (keys[rows], p_true[rows], np.asarray(delays[c.delay_index], dtype=p_true.dtype))
+            if study.scenario is not None:
+                args += ({name: v[rows] for name, v in knobs.items()},)
+            current.append((c, fn(*jax.device_put(args, device))))
         collect(previous)
         previous = current
     collect(previous)
@@ -236,7 +353,8 @@ def _padded_rows(chunk: Chunk, size: int) -> np.ndarray:
 def assemble(study: Study, results: dict[int, dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     """The study's samples from every chunk's metrics: each metric as one array of length
     n·len(delays), every index at the first delay, then the next, with each sample's index, delay,
-    PRNG key and true p."""
+    PRNG key and true p, and peak_tau_commanded = max(peak_tau1, peak_tau2). A scenario study adds
+    each sample's knobs (knob_<name>) and its true sensor delay (true_delay = delay·delay_factor)."""
     chunks = study_chunks(study)
     missing = [c.name for c in chunks if c.number not in results]
     if missing:
@@ -249,6 +367,13 @@ def assemble(study: Study, results: dict[int, dict[str, np.ndarray]]) -> dict[st
     keys, p_true = sample_inputs(study, jnp.asarray(np.arange(study.n)))
     samples["key"] = np.tile(np.asarray(keys), (len(delays), 1))  # raw uint32 PRNG keys
     samples["p_true"] = np.tile(np.asarray(p_true), (len(delays), 1))
+    samples["peak_tau_commanded"] = np.maximum(samples["peak_tau1"], samples["peak_tau2"])
+    if study.scenario is not None:
+        knobs = sample_knobs(study, jnp.arange(study.n), keys)
+        for name, value in knobs._asdict().items():
+            value = np.asarray(value)
+            samples[f"knob_{name}"] = np.tile(value, (len(delays),) + (1,) * (value.ndim - 1))
+        samples["true_delay"] = samples["delay"] * samples["knob_delay_factor"]
     return samples
 
 
@@ -268,40 +393,51 @@ def run_study(study: Study, devices=None, progress: Callable[[int, int], None] |
 
 def fingerprint(study: Study) -> str:
     """A hash of everything that sets a study's samples: its Config, every parameter leaf (bit for
-    bit), n, seed, mismatch, delays, chunk, t_settle, the band stride and the float width. Two
-    processes, or a study and its resumption, compute the same samples iff their fingerprints match."""
+    bit), n, seed, mismatch, delays, chunk, t_settle, the scenario family and the corner set, the
+    band stride and the float width. Two processes, or a study and its resumption, compute the same
+    samples iff their fingerprints match. (A study without a scenario hashes as it did before
+    scenarios existed, so that its chunk files stay valid.)"""
     leaves = [np.asarray(leaf) for leaf in jax.tree_util.tree_leaves(study.params)]
     h = hashlib.sha256()
-    h.update(repr((study.config, study.n, study.seed, study.mismatch, study.delays, study.chunk, study.t_settle,
-                   BAND_STRIDE, bool(jax.config.jax_enable_x64))).encode())  # fmt: skip
+    fields = (study.config, study.n, study.seed, study.mismatch, study.delays, study.chunk, study.t_settle)
+    if study.scenario is not None:
+        fields += (study.scenario, study.corners)
+    h.update(repr(fields + (BAND_STRIDE, bool(jax.config.jax_enable_x64))).encode())
     for leaf in leaves:
         h.update(f"{leaf.dtype.str}{leaf.shape}".encode())
         h.update(np.ascontiguousarray(leaf).tobytes())
     return h.hexdigest()[:16]
 
 
-SCALAR_SKIP = ("band_e_theta1", "band_e_f", "index", "delay", "key", "p_true")
+SCALAR_SKIP = ("band_e_theta1", "band_e_f", "index", "delay", "key", "p_true", "true_delay")
 
 
 def summarise(samples: dict[str, np.ndarray]) -> list[dict]:
-    """Per delay and metric: mean, std, 5/50/95 percentiles over the non-diverged runs, and the
-    divergence rate over all. Diverged runs are left out of the statistics so that a frozen tail
-    never poisons them; `n_not_diverged` says how many entered."""
+    """Per delay and metric: mean, std, 5/50/95 percentiles and max over the non-diverged runs, and
+    the divergence rate over all. Diverged runs are left out of the statistics so that a frozen tail
+    never poisons them; `n_not_diverged` says how many entered. (The knobs are inputs, not metrics.)"""
     rows = []
     diverged = samples["diverged"].astype(bool)
     for D in np.unique(samples["delay"]):
         at = samples["delay"] == D
         rate = float(np.mean(diverged[at]))
         for name, values in samples.items():
-            if name in SCALAR_SKIP or name == "diverged" or values.ndim != 1:
+            if name in SCALAR_SKIP or name.startswith("knob_") or name == "diverged" or values.ndim != 1:
                 continue
             keep = at & ~diverged
             v = values[keep].astype(np.float64)
             row = {"delay": float(D), "metric": name, "n": int(at.sum()), "n_not_diverged": int(keep.sum()), "divergence_rate": rate}
             if v.size:
                 q = np.percentile(v, SUMMARY_PERCENTILES)
-                row.update(mean=float(v.mean()), std=float(v.std()), p5=float(q[0]), p50=float(q[1]), p95=float(q[2]))
+                row.update(mean=float(v.mean()), std=float(v.std()), p5=float(q[0]), p50=float(q[1]), p95=float(q[2]), max=float(v.max()))
             else:
-                row.update(mean=None, std=None, p5=None, p50=None, p95=None)
+                row.update(mean=None, std=None, p5=None, p50=None, p95=None, max=None)
             rows.append(row)
     return rows
+
+
+def headline(rows: list[dict]) -> list[dict]:
+    """The rows of HEADLINE_METRICS (those a study has), with mean, p50, p95, max over the
+    non-diverged runs and the divergence rate: what summary.json leads with."""
+    fields = ("delay", "metric", "n", "n_not_diverged", "divergence_rate", "mean", "p50", "p95", "max")
+    return [{k: r[k] for k in fields} for r in rows if r["metric"] in HEADLINE_METRICS]

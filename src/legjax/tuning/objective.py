@@ -1,12 +1,15 @@
 """The tuning loss and its exact gradient.
 
     L(φ) = mean (or CVaR_α) over the training rollouts that did not diverge of
-           w_θ · ISE_θ1 / ISE_θ1⁰ + w_f · ISE_f / ISE_f⁰ + w_τ · P_τ,
+           w_θ · ISE_θ1 / ISE_θ1⁰ + w_f · ISE_f / ISE_f⁰ + w_τ · P_τ + w_s · ISE_θ1,s / ISE_θ1,s⁰,
     P_τ  = Σ_k Σ_j max(|τ_cmd,j(t_k)| − τ_max, 0)² / τ_max² · dt,
 
 where ISE_f is weighted by a smooth version of the regular set (MODEL.md §3), ⁰ marks the training batch's mean under the
 starting gains (Table 2, or a point of the search where Table 2 diverges on every rollout), and P_τ is a smooth (C¹) penalty on the commanded torque beyond the motor limit (the
-clip itself has zero gradient once saturated). φ are the log-gains of the tuning space.
+clip itself has zero gradient once saturated), and ISE_θ1,s is the settled window's ISE, over
+t ≥ t_s = min(10 s, T/2) (MODEL.md §9: whole-run ISE is mostly the start-up). φ are the log-gains of
+the tuning space. The training rollouts are PRNG keys, a PlantBatch (mismatched plants) or a
+ScenarioBatch (MODEL.md §9 scenarios, `legjax.scenarios`).
 """
 
 import functools
@@ -28,11 +31,28 @@ class Weights(NamedTuple):
     theta: float = 1.0
     force: float = 1.0
     torque: float = 1.0
+    settled: float = 0.0  # w_s, the settled window's ISE θ1
 
 
 class Normalisers(NamedTuple):
     ise_theta1: jax.Array
     ise_f: jax.Array
+    ise_theta1_settled: jax.Array | float = 1.0
+
+
+def settle_time(config: Config) -> float:
+    """t_s of the loss's settled window: MODEL.md §9's 10 s, or T/2 on a shorter horizon."""
+    from legjax.scenarios import SETTLE_TIME
+
+    return min(SETTLE_TIME, 0.5 * config.T)
+
+
+class ScenarioBatch(NamedTuple):
+    """Training rollouts that each run a scenario of their own (`legjax.scenarios`): keys (B, 2)
+    and the scenarios' Knobs, each with a leading axis B."""
+
+    keys: jax.Array
+    knobs: object
 
 
 class PlantBatch(NamedTuple):
@@ -47,18 +67,26 @@ class PlantBatch(NamedTuple):
 
 def batch_metrics(config: Config, params: Params, keys, checkpoint: int | None = None) -> dict[str, jax.Array]:
     """Metrics of MODEL.md §7 plus the torque penalty, for each key (vmapped; no trajectory is kept).
-    `keys` is an array of PRNG keys (the nominal plant) or a PlantBatch."""
+    `keys` is an array of PRNG keys (the nominal plant), a PlantBatch or a ScenarioBatch."""
+    t_settle = settle_time(config)
+    if isinstance(keys, ScenarioBatch):
+        from legjax.scenarios import apply
+
+        def scenario(key, knobs):
+            return rollout_metrics(config, apply(params, knobs), key, checkpoint=checkpoint, t_settle=t_settle)
+
+        return jax.vmap(scenario)(keys.keys, keys.knobs)
     if isinstance(keys, PlantBatch):
         def one(key, p, delay):
             true = params._replace(plant=params.plant._replace(p=p))
             if delay is not None:
                 true = true._replace(sensor_delay=delay)
-            return rollout_metrics(config, true, key, checkpoint=checkpoint)
+            return rollout_metrics(config, true, key, checkpoint=checkpoint, t_settle=t_settle)
 
         if keys.sensor_delay is None:
             return jax.vmap(lambda key, p: one(key, p, None))(keys.keys, keys.p)
         return jax.vmap(one)(keys.keys, keys.p, keys.sensor_delay)
-    return jax.vmap(lambda key: rollout_metrics(config, params, key, checkpoint=checkpoint))(keys)
+    return jax.vmap(lambda key: rollout_metrics(config, params, key, checkpoint=checkpoint, t_settle=t_settle))(keys)
 
 
 # Compiled once per (Config, checkpoint) and batch shape, whatever the gains, keys or tuner instance.
@@ -75,7 +103,8 @@ def normalisers_of(m: dict) -> Normalisers:
     def mean(v):
         return jnp.sum(jnp.where(ok, v, 0.0)) / jnp.sum(ok.astype(v.dtype))
 
-    return Normalisers(jnp.maximum(mean(m["ise_theta1"]), floor), jnp.maximum(mean(m["ise_f_smooth"]), floor))
+    return Normalisers(jnp.maximum(mean(m["ise_theta1"]), floor), jnp.maximum(mean(m["ise_f_smooth"]), floor),
+                       jnp.maximum(mean(m["ise_theta1_settled"]), floor))  # fmt: skip
 
 
 def normalisers(config: Config, params: Params, keys: jax.Array) -> Normalisers:
@@ -91,6 +120,7 @@ def loss_from_metrics(m: dict, weights: Weights, norm: Normalisers) -> jax.Array
         weights.theta * m["ise_theta1"] / norm.ise_theta1
         + weights.force * m["ise_f_smooth"] / norm.ise_f
         + weights.torque * m["torque_penalty"]
+        + weights.settled * m["ise_theta1_settled"] / norm.ise_theta1_settled
     )
 
 
@@ -151,6 +181,7 @@ def _loss(config: Config, space: TuningSpace, weights: Weights, aggregate: Aggre
         "ise_f": mean(m["ise_f"]),
         "ise_f_smooth": mean(m["ise_f_smooth"]),
         "torque_penalty": mean(m["torque_penalty"]),
+        "ise_theta1_settled": mean(m["ise_theta1_settled"]),
         "diverged": jnp.sum(m["diverged"].astype(jnp.int32)),
         "diverged_mask": m["diverged"],
     }

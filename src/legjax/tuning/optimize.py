@@ -69,7 +69,7 @@ class TuneOptions:
     clip: float = 1.0
     patience: int = 15
     mode: str = "forward"
-    weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    weights: tuple[float, ...] = (1.0, 1.0, 1.0)  # w_θ, w_f, w_τ[, w_s] (objective.Weights)
     mismatch: float = 0.0  # each training rollout's true plant p scaled by U(1 − m, 1 + m)
     checkpoint_every: int = 10
     order: int | None = None  # LESO order N of the LADRC schemes (None: Table 2's)
@@ -83,6 +83,26 @@ class TuneOptions:
     force_bandwidth: float | None = None  # ω_f of the lowpass force sensor (None: 200 rad/s)
     conditions: bool = True  # evaluate the result under the held-out conditions (tuning.report.conditions)
     search_seed: int | None = None  # seed of the multi-start draw (None: seed); the training rollouts keep seed's
+    scenario: str = "paper"  # the scenario family of training and held-out rollouts (legjax.scenarios)
+    knobs: tuple = ()  # (name, value) overrides of the family's knobs
+    z0_mode: str = "absolute"  # Config.z0_mode (LADRC schemes): 'relative' starts the LESO at its first measurement
+    force_law: str = "proportional"  # Config.force_law: 'integral' adds the tunable K_i
+    baseline_smc: str | None = None  # a tuned smc gains file set beside the result in the scenario evaluation
+    adversary: bool = True  # search the worst scenario by gradient after tuning (scenario families only)
+
+    @property
+    def family(self):
+        from legjax.scenarios import family
+
+        return family(self.scenario, **{name: value for name, value in self.knobs})
+
+    @property
+    def scenario_varies(self) -> bool:
+        """Whether the family draws anything (the `paper` family, fixed, keeps the seed-keyed batches)."""
+        fam = self.family
+        from legjax.scenarios import Knobs
+
+        return not all(fam.fixed(name) for name in Knobs._fields)
 
     @property
     def population_seed(self) -> int:
@@ -99,6 +119,13 @@ class TuneOptions:
         from legjax.studies.montecarlo import check_mismatch
 
         check_mismatch(self.mismatch, default_plant().p)  # larger factors can make a leg's M_L vanish
+        fam = self.family  # ValueError for an unknown family or knob
+        if self.scenario_varies and (self.mismatch or self.delay_mismatch):
+            raise ValueError(f"--mismatch and --delay-mismatch apply to the paper scenario; the {self.scenario!r} family draws the "
+                             "true plant and delay itself (override them with --knob plant_factors=LO:HI, --knob delay_factor=LO:HI)")  # fmt: skip
+        check_mismatch(max(0.0, 1.0 - fam.plant_factors[0], fam.plant_factors[1] - 1.0), default_plant().p)
+        if len(self.weights) not in (3, 4):
+            raise ValueError(f"weights={list(self.weights)!r} must be three or four numbers (θ1, f, torque[, settled θ1])")
         d = self.delay_mismatch
         if isinstance(d, bool) or not isinstance(d, (int, float)) or not 0.0 <= d < 1.0:
             raise ValueError(f"delay_mismatch={d!r} must be in [0, 1)")
@@ -119,7 +146,7 @@ class TuneOptions:
         if self.short_T > self.T:
             raise ValueError(f"short_T={self.short_T!r} must not exceed T={self.T!r}")
         if any(not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 0) for w in self.weights) or not any(self.weights):
-            raise ValueError(f"weights={list(self.weights)!r} must be three numbers ≥ 0, not all zero")
+            raise ValueError(f"weights={list(self.weights)!r} must be numbers ≥ 0, not all zero")
         if self.mode not in GRADIENT_MODES:
             raise ValueError(f"mode={self.mode!r} is not one of {list(GRADIENT_MODES)}")
         if self.scheme == "rhmpc" and self.mode == "forward":
@@ -164,18 +191,31 @@ class TuneOptions:
         return float(self.delay) if self.delay is not None else (2.0 if self.scheme in ("ladrc4", "sp") else 0.0)
 
     def setup(self, T: float) -> tuple[Config, Params]:
+        from legjax.noise import realistic_noise
+        from legjax.scenarios import config_options
+
         extra = {} if self.order is None else {"order": self.order}
         if self.delay_mismatch:  # the delay lines must hold the longest true delay
             extra["max_delay"] = self.nominal_delay * (1.0 + self.delay_mismatch)
-        return configure(
+        if self.scheme in LADRC_SCHEMES:
+            extra["z0_mode"] = self.z0_mode
+        if self.force_law != "proportional":
+            extra["force_law"] = self.force_law
+        fam = self.family
+        extra.update({k: v for k, v in config_options(fam, self.nominal_delay).items() if k != "force_sensor"})
+        config, params = configure(
             self.scheme, disturbance=self.disturbance, T=T, dt=self.dt, delay=self.delay,
             saturation=self.saturation, predictor=self.predictor, force_sensor=self.force_sensor,
             force_bandwidth=self.force_bandwidth, **extra,
         )  # fmt: skip
+        if fam.noise:
+            params = params._replace(noise=realistic_noise())
+        return config, params
 
     def space(self) -> TuningSpace:
         names = list(self.tune) if self.tune is not None else None
-        return make_space(self.scheme, names, {n: (lo, hi) for n, lo, hi in self.bounds}, order=self.order)
+        return make_space(self.scheme, names, {n: (lo, hi) for n, lo, hi in self.bounds}, order=self.order,
+                          force_integral=self.force_law == "integral")  # fmt: skip
 
 
 # What `python -m legjax.tune` uses unless told otherwise, per scheme (docs/tuning.md, "Defaults").
@@ -185,7 +225,11 @@ class TuneOptions:
 # ±20 % mismatched plants (8 rollouts) and the 200 rad/s force sensor makes the gains hold there.
 RECOMMENDED: dict[str, dict] = {
     "mpc": {"starts": 64}, "smc": {"starts": 64}, "ladrc": {"starts": 64}, "ladrc4": {"starts": 64},
-    "sp": {"starts": 64, "order": 2, "predictor": "model", "mismatch": 0.2, "batch": 8, "force_sensor": "lowpass"},
+    # sp since issue 24: trained on the realistic scenarios of MODEL.md §9, the LESO started at its
+    # first measurement, the integral force law; judged on 256 held-out scenarios.
+    "sp": {"starts": 64, "order": 2, "predictor": "model", "batch": 8, "force_sensor": "lowpass", "scenario": "realistic",
+           "z0_mode": "relative", "force_law": "integral", "weights": (1.0, 1.0, 1.0, 1.0), "test": 256,
+           "steps": 50, "short_steps": 35, "patience": 8},
     # rhmpc: a QP per 10 ms makes each rollout ~10x an smc one, and jaxopt's implicit
     # differentiation is a custom VJP, which forward mode cannot go through.
     "rhmpc": {"starts": 16, "mode": "reverse"},
@@ -196,9 +240,39 @@ def keys_of(seeds: list[int]) -> jax.Array:
     return jnp.stack([jax.random.PRNGKey(s) for s in seeds])
 
 
+# The scenario streams of a tuning run: training and held-out keys are fold_in(fold_in(PRNGKey(seed),
+# tag), i), two tags, so the held-out scenarios come from a stream the tuner never touches.
+TRAIN_STREAM = 0x7A11
+HELDOUT_STREAM = 0x4E1D
+
+
+def scenario_keys(seed: int, n: int, stream: int) -> jax.Array:
+    base = jax.random.fold_in(jax.random.PRNGKey(seed), stream)
+    return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(n))
+
+
+def scenario_batch(options: TuneOptions, n: int, stream: int):
+    from legjax.scenarios import draw_batch
+    from legjax.tuning.objective import ScenarioBatch
+
+    keys = scenario_keys(options.seed, n, stream)
+    return ScenarioBatch(keys, draw_batch(options.family, keys))
+
+
+def heldout_batch(options: TuneOptions):
+    """The held-out rollouts: the test seeds' keys, or (a varying scenario family) `test` scenarios
+    from the held-out stream."""
+    if options.scenario_varies:
+        return scenario_batch(options, options.test, HELDOUT_STREAM)
+    return keys_of(options.test_seeds)
+
+
 def train_batch(options: TuneOptions, params: Params):
     """The training rollouts: PRNG keys of the training seeds, and with --mismatch a true plant per
-    rollout (legjax.studies' draw: a study and the tuner perturb a key's plant alike)."""
+    rollout (legjax.studies' draw: a study and the tuner perturb a key's plant alike); for a varying
+    scenario family, `batch` scenarios from the training stream."""
+    if options.scenario_varies:
+        return scenario_batch(options, options.batch, TRAIN_STREAM)
     keys = keys_of(options.train_seeds)
     if options.mismatch == 0.0 and options.delay_mismatch == 0.0:
         return keys
@@ -223,6 +297,9 @@ def make_optimizer(options: TuneOptions, decay_steps: int) -> optax.GradientTran
 def applied_updates(opt_state) -> int:
     """Updates the stage's Adam has applied (rejected and non-finite steps do not count)."""
     return int(opt_state.inner_state[1][1].count)  # ApplyIfFinite → chain → ScaleBySchedule
+
+
+KI_START = 100.0  # 1/s: the start of a tuned K_i (docs/tuning.md)
 
 
 @dataclasses.dataclass
@@ -268,6 +345,7 @@ class Tuner:
         self.config, self.params = options.setup(options.T)
         self.notes: list[str] = []  # what the tuner decided for the user (printed by the command)
         self._bound_sampled_force_loop()
+        self._neutral_start()
         check_start_inside(self.space, self.params.gains)
         self._optimizers = {}
         self.train_keys = train_batch(options, self.params)
@@ -276,6 +354,22 @@ class Tuner:
         self.baseline_metrics: dict[int, dict] = {}  # Table 2 on each stage's training batch
         self.weights = Weights(*options.weights)
         self.normaliser_phi: np.ndarray | None = None  # set when Table 2 diverges and the population chose the start
+
+    def _neutral_start(self) -> None:
+        """Table 2 has K_i = 0 (no integral), outside K_i's log-space bounds, and an absolute ẑ(0)
+        made for θ1(0) = 1.5 rad: where the run tunes K_i, it starts at KI_START; with a relative
+        ẑ(0) the LESO starts at its first measurement with zero derivatives (ẑ(0) offsets 0)."""
+        gains = self.params.gains
+        labels = self.space.labels
+        if "Ki" in labels and float(gains.Ki) == 0.0:
+            ki = next(t for t in self.space.tunables if t.label == "Ki")
+            start = min(max(KI_START, ki.lower), ki.upper)
+            gains = gains._replace(Ki=jnp.asarray(start))
+            self.notes.append(f"K_i starts at {start:g} 1/s (Table 2 has no integral force term)")
+        if self.config.z0_mode == "relative" and hasattr(gains, "z0") and bool(np.any(np.asarray(gains.z0) != 0)):
+            gains = gains._replace(z0=jnp.zeros_like(gains.z0))
+            self.notes.append("ẑ(0) is relative to the LESO's first measurement: its offsets start at 0")
+        self.params = self.params._replace(gains=gains)
 
     def _bound_sampled_force_loop(self) -> None:
         """With a sampled force sensor the force loop is the recurrence m⁺ = a·m + (1 − a)·f,

@@ -59,8 +59,8 @@ def typical_normalisers(aux) -> Normalisers | None:
     if not np.any(ok):
         return None
     floor = 1e-12
-    return Normalisers(jnp.asarray(max(float(np.median(np.asarray(aux["ise_theta1"])[ok])), floor)),
-                       jnp.asarray(max(float(np.median(np.asarray(aux["ise_f_smooth"])[ok])), floor)))  # fmt: skip
+    return Normalisers(*(jnp.asarray(max(float(np.median(np.asarray(aux[name])[ok])), floor))
+                         for name in ("ise_theta1", "ise_f_smooth", "ise_theta1_settled")))  # fmt: skip
 
 
 def population_search(objective, space: TuningSpace, phis: np.ndarray, *, keep: int, steps: int, lr: float, clip: float,

@@ -23,7 +23,9 @@ def held_out(tuner, tuned_gains) -> dict:
     baseline's loss is w_θ + w_f + w_τ·P_τ⁰ and a ratio below 0.5 means the tuned gains halve it;
     when the baseline diverges, by those of the point the population search chose, as in training.
     """
-    keys = jnp.stack([jax.random.PRNGKey(s) for s in tuner.options.test_seeds])
+    from legjax.tuning.optimize import heldout_batch
+
+    keys = heldout_batch(tuner.options)  # the test seeds' keys, or held-out scenarios (MODEL.md §9)
     config, params = tuner.config, tuner.params
     metrics = {"baseline": batch_metrics_jit(config, params, keys), "tuned": batch_metrics_jit(config, params._replace(gains=tuned_gains), keys)}
     norm = normalisers_of(metrics["baseline"])
@@ -151,9 +153,10 @@ def format_table(rows: list[dict], n_seeds: int) -> str:
     return "\n".join(lines)
 
 
-def plot_before_after(path, base, tuned, torque_limit: float | None, title: str, baseline: str = "Table 2") -> None:
+def plot_before_after(path, base, tuned, torque_limit: float | None, title: str, baseline: str = "Table 2", zoom_force: bool = False) -> None:
     """θ1, f, e_f and τ against time on one held-out seed, the baseline (Table 2, dashed) and tuned
-    (solid) on the same axes."""
+    (solid) on the same axes. zoom_force: the e_f panel's scale set by the tuned run's errors
+    after 10 s (where the start-up is over), so that they stay readable beside a worse baseline."""
     from matplotlib.figure import Figure  # no pyplot: no backend to select, no global figure registry
 
     from legjax.io import atomic_path
@@ -180,6 +183,12 @@ def plot_before_after(path, base, tuned, torque_limit: float | None, title: str,
     for traj, color, ls, label in runs:
         e = np.where(np.asarray(traj.regular), np.asarray(traj.f_ref) - np.asarray(traj.f), np.nan)
         ax.plot(t, e, color=color or "C1", ls=ls, lw=1.2, label=label)
+    if zoom_force:
+        e = np.where(np.asarray(tuned.regular) & (t >= 10.0), np.asarray(tuned.f_ref) - np.asarray(tuned.f), np.nan)
+        if np.any(np.isfinite(e)):
+            span = 3.0 * max(float(np.nanmax(np.abs(e))), 1e-3)
+            ax.set_ylim(-span, span)
+            ax.text(0.01, 0.95, "scaled to the tuned run's errors after 10 s", transform=ax.transAxes, va="top", fontsize=8)
     ax.set_ylabel(r"$e_f = f_d - f$ (N)")
     ax.legend(loc="upper right")
     ax = axes[3]

@@ -1,0 +1,144 @@
+"""The evaluation protocol of a tuned controller in a scenario family (MODEL.md §9, docs/tuning.md).
+
+Held out: `test` scenarios of the family from the held-out stream (`optimize.HELDOUT_STREAM`, which
+training never draws from) and the corner set (every plant factor at 0.8 or 1.2 times the true
+delay at 0.8·D' and 1.2·D', the other knobs at the paper's values). Beside the tuned controller,
+the ablations: (a) the same gains with the outer feedback cut (the LESO sees the prediction only);
+(b) tuned smc alone, where a gains file is given; (c) Table 2 in the paper's structure, under the
+paper's ideal force sensing and with K_f = 9.03 (0.9 × the sampled loop's limit) under the lowpass
+sensor. Every metric is summarised by its mean, p50, p95, p99 and max over the runs that did not
+diverge, beside the divergence count.
+"""
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from legjax.tuning.objective import ScenarioBatch, batch_metrics_jit
+
+SUMMARY_METRICS = ("ise_theta1", "ise_theta1_settled", "ise_f", "peak_tau_commanded", "saturated_fraction")
+STATISTICS = ("mean", "p50", "p95", "p99", "max")
+CORNER_STREAM = 0xC0F
+
+
+def summarise(m: dict) -> dict:
+    """{metric: {mean, p50, p95, p99, max}} over the non-diverged runs, plus n and diverged."""
+    m = {k: np.asarray(v) for k, v in m.items()}
+    m["peak_tau_commanded"] = np.maximum(m["peak_tau1"], m["peak_tau2"])
+    ok = ~m["diverged"].astype(bool)
+    out = {"n": int(ok.size), "diverged": int((~ok).sum())}
+    for name in SUMMARY_METRICS:
+        v = m[name][ok].astype(np.float64)
+        if v.size:
+            q = np.percentile(v, (50, 95, 99))
+            out[name] = {"mean": float(v.mean()), "p50": float(q[0]), "p95": float(q[1]), "p99": float(q[2]), "max": float(v.max())}
+        else:
+            out[name] = {s: math.nan for s in STATISTICS}
+    return out
+
+
+def corner_batch(seed: int, dtype=None) -> ScenarioBatch:
+    from legjax.scenarios import corner_knobs
+
+    knobs = corner_knobs(dtype=dtype)
+    base = jax.random.fold_in(jax.random.PRNGKey(seed), CORNER_STREAM)
+    keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(knobs.theta1_0.shape[0]))
+    return ScenarioBatch(keys, knobs)
+
+
+def _paper_structure(options, force_sensor: str, kf: float | None):
+    """Table 2 (order N = 4, k_pv = 0, absolute ẑ(0), the proportional force law) in the run's
+    family, under `force_sensor`."""
+    from legjax.config import default_params
+
+    paper = dataclasses.replace(options, order=None, z0_mode="absolute", force_law="proportional", force_sensor=force_sensor,
+                                force_bandwidth=options.force_bandwidth if force_sensor == "lowpass" else None)  # fmt: skip
+    config, params = paper.setup(options.T)
+    gains = default_params(config).gains
+    if kf is not None:
+        gains = gains._replace(Kf=jnp.asarray(kf))
+    return config, params._replace(gains=gains)
+
+
+def _smc_variant(options, path: str):
+    from legjax.io import load_gains_file
+    from legjax.config import gains_from_dict
+
+    values = load_gains_file(path, "smc")
+    law = "integral" if float(values.get("Ki", 0.0)) != 0.0 else "proportional"
+    smc = dataclasses.replace(options, scheme="smc", order=None, predictor="oracle", delay=None, z0_mode="absolute", force_law=law)
+    config, params = smc.setup(options.T)
+    return config, params._replace(gains=gains_from_dict("smc", values))
+
+
+def variants(tuner, tuned_gains) -> dict:
+    """{label: (Config, Params)} of the tuned controller and its ablations."""
+    options = tuner.options
+    config, params = tuner.config, tuner.params._replace(gains=tuned_gains)
+    out = {"tuned": (config, params)}
+    if config.scheme == "sp":
+        out["tuned, outer feedback cut"] = (dataclasses.replace(config, outer_feedback="cut"), params)
+    if options.baseline_smc:
+        out["tuned smc alone"] = _smc_variant(options, options.baseline_smc)
+    if config.scheme in ("ladrc4", "sp"):
+        out["Table 2, ideal force sensing"] = _paper_structure(options, "ideal", None)
+        if options.force_sensor == "lowpass":
+            a = math.exp(-float(params.force_bandwidth) * config.dt)
+            out["Table 2, K_f = 9.03, lowpass"] = _paper_structure(options, "lowpass", round(0.9 * (1 + a) / (1 - a), 2))
+    return out
+
+
+def evaluate(tuner, tuned_gains, say=None) -> dict:
+    """The held-out and corner summaries of every variant, the tuned controller's paper-scenario
+    numbers under its own force sensing, and the raw held-out metrics of the tuned one."""
+    from legjax.tuning.optimize import heldout_batch, keys_of
+
+    say = say or (lambda text: None)
+    options = tuner.options
+    heldout = heldout_batch(options)
+    corners = corner_batch(options.seed, np.asarray(heldout.knobs.theta1_0).dtype)
+    rows, raw = [], {}
+    for label, (config, params) in variants(tuner, tuned_gains).items():
+        for name, batch in (("held-out", heldout), ("corners", corners)):
+            say(f"legjax.tune: evaluating {label} on the {name} set ({batch.keys.shape[0]} scenarios)")
+            m = batch_metrics_jit(config, params, batch)
+            if label == "tuned":
+                raw[name] = {k: np.asarray(v) for k, v in m.items()}
+            rows.append({"controller": label, "set": name, **summarise(m)})
+    # The paper's one scenario (its seeds), the tuned structure and force sensing.
+    paper_options = dataclasses.replace(options, scenario="paper", knobs=())
+    config, params = paper_options.setup(options.T)
+    params = params._replace(gains=tuned_gains)
+    say(f"legjax.tune: evaluating tuned on the paper scenario ({options.force_sensor} force sensing, 16 seeds)")
+    m = batch_metrics_jit(config, params, keys_of([1000 * options.seed + 500 + i for i in range(16)]))
+    rows.append({"controller": "tuned", "set": "paper scenario", **summarise(m)})
+    return {"rows": rows, "raw": raw, "heldout": heldout, "corners": corners}
+
+
+def format_rows(rows: list[dict]) -> str:
+    head = f"{'controller':34s} {'set':15s} {'div':>7s} | {'ISE θ1 mean/p95/max':>26s} | {'settled ISE θ1 p50/p95/max':>28s} | " \
+           f"{'ISE f p50/p95':>15s} | {'peak τ p99/max':>13s}"  # fmt: skip
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        def g(metric, *stats):
+            return "/".join(f"{r[metric][s]:.3g}" for s in stats)
+
+        lines.append(f"{r['controller']:34s} {r['set']:15s} {r['diverged']:>3d}/{r['n']:<3d} | {g('ise_theta1', 'mean', 'p95', 'max'):>26s} | "
+                     f"{g('ise_theta1_settled', 'p50', 'p95', 'max'):>28s} | {g('ise_f', 'p50', 'p95'):>15s} | "
+                     f"{g('peak_tau_commanded', 'p99', 'max'):>13s}")  # fmt: skip
+    return "\n".join(lines)
+
+
+def flat_rows(rows: list[dict]) -> list[dict]:
+    """One CSV row per (controller, set): metric_statistic columns."""
+    out = []
+    for r in rows:
+        flat = {"controller": r["controller"], "set": r["set"], "n": r["n"], "diverged": r["diverged"]}
+        for name in SUMMARY_METRICS:
+            for s in STATISTICS:
+                flat[f"{name}_{s}"] = r[name][s]
+        out.append(flat)
+    return out

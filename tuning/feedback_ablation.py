@@ -1,0 +1,67 @@
+"""What the delayed outer feedback is worth, with exact and with biased encoders (docs/REPRODUCTION.md).
+
+    python tuning/feedback_ablation.py experiments/tuning/sp/gains.json [--smc experiments/tuning/smc_realistic/gains.json]
+        [--n 256] [--out FILE.json]
+
+Evaluates a tuned sp (its run's options from the gains file) on the held-out realistic scenarios
+with the encoder bias as drawn and with it fixed at 0, each with the outer feedback on and cut
+(the LESO sees the predictor's ŷ alone), and, with --smc, a tuned smc alone on the same scenarios;
+prints settled ISE θ1 (p50/p95/max) and divergence.
+"""
+
+import argparse
+import dataclasses
+import json
+import sys
+
+import numpy as np
+
+
+def main(argv=None) -> int:
+    import legjax
+
+    legjax.configure_xla()
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from legjax.config import gains_from_dict
+    from legjax.io import write_json
+    from legjax.tune import _options_from_json
+    from legjax.tuning.evaluation import summarise
+    from legjax.tuning.objective import batch_metrics_jit
+    from legjax.tuning.optimize import heldout_batch
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("gains")
+    p.add_argument("--n", type=int, default=256)
+    p.add_argument("--out", default=None)
+    p.add_argument("--smc", default=None, help="a tuned smc gains.json to evaluate on the same scenarios")
+    args = p.parse_args(argv)
+    record = json.load(open(args.gains))
+    base = dataclasses.replace(_options_from_json(record["options"]), test=args.n)
+    rows = []
+    for bias in ("drawn", "0"):
+        knobs = tuple(k for k in base.knobs if k[0] != "encoder_bias") + ((("encoder_bias", (0.0, 0.0)),) if bias == "0" else ())
+        options = dataclasses.replace(base, knobs=knobs)
+        config, params = options.setup(options.T)
+        params = params._replace(gains=gains_from_dict(options.scheme, record["gains"], config.order))
+        batch = heldout_batch(options)
+        runs = [(f"sp, feedback {fb}", dataclasses.replace(config, outer_feedback=fb), params) for fb in ("on", "cut")]
+        if args.smc:
+            from legjax.tuning.evaluation import _smc_variant
+
+            runs.append(("smc alone", *_smc_variant(options, args.smc)))
+        for label, run_config, run_params in runs:
+            m = batch_metrics_jit(run_config, run_params, batch)
+            s = summarise(m)
+            rows.append({"encoder_bias": bias, "controller": label, **s})
+            st = s["ise_theta1_settled"]
+            print(f"encoder bias {bias:5s} {label:16s}: settled ISE θ1 p50 {st['p50']:.4g} p95 {st['p95']:.4g} max {st['max']:.4g}; "
+                  f"diverged {s['diverged']}/{s['n']}", flush=True)
+    if args.out:
+        write_json(args.out, {"gains": args.gains, "n": args.n, "rows": rows})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
