@@ -72,9 +72,9 @@ def test_a_start_that_diverges_everywhere_is_refused_or_searched_around():
 
 def test_typical_normalisers_are_the_median_of_the_members_that_did_not_diverge():
     aux = {"ise_theta1": np.asarray([1.0, 5.0, 3.0, 100.0]), "ise_f_smooth": np.asarray([2.0, 4.0, 8.0, 1e6]),
-           "diverged": np.asarray([0, 0, 0, 1])}  # fmt: skip
+           "ise_theta1_settled": np.asarray([0.5, 1.5, 1.0, 9.0]), "diverged": np.asarray([0, 0, 0, 1])}  # fmt: skip
     norm = typical_normalisers(aux)
-    assert float(norm.ise_theta1) == 3.0 and float(norm.ise_f) == 4.0
+    assert float(norm.ise_theta1) == 3.0 and float(norm.ise_f) == 4.0 and float(norm.ise_theta1_settled) == 1.0
     assert typical_normalisers({**aux, "diverged": np.ones(4)}) is None
 
 

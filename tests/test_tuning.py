@@ -234,7 +234,7 @@ BAD = [
     (["--scheme", "smc", "--lr", "-1"], "lr=-1.0"),
     (["--scheme", "smc", "--batch", "0"], "batch=0"),
     (["--scheme", "smc", "--steps", "10", "--short-steps", "10"], "short_steps=10"),
-    (["--scheme", "smc", "--weights", "1,1"], "three comma-separated numbers"),
+    (["--scheme", "smc", "--weights", "1,1"], "three or four comma-separated numbers"),
     (["--scheme", "smc", "--mode", "sideways"], "invalid choice: 'sideways'"),
     (["--resume", "nowhere"], "is not a directory"),
     (["--tune", "Kf"], "required: --scheme"),
