@@ -124,7 +124,12 @@ def test_a_process_that_dies_stops_the_other_with_one_line_and_the_study_resumes
     assert not (out / "summary.json").exists()
     on_disk = _chunk_files(out)
     assert 4 <= len(on_disk) < 100
-    assert temporaries(out) == [] and temporaries(out / "chunks") == []  # no half-written file
+    # No half-written file under a chunk's name: every one loads whole. The killed process may leave
+    # the one temporary it was writing (SIGKILL can land mid-write); the resume below removes it.
+    for path in on_disk:
+        with np.load(path) as chunk:
+            assert all(chunk[name].size >= 0 for name in chunk.files), path  # reading each array fails on a truncated file
+    assert temporaries(out) == [] and len(temporaries(out / "chunks")) <= 1
 
     code, _, err = _finish(_mc(["--resume", str(out), "--quiet"], devices=1))
     assert code == 0, err

@@ -546,11 +546,13 @@ def test_the_integral_force_loop_is_stable_exactly_inside_its_region(Kf, Ki, sta
         assert bool(metrics["diverged"]) or peak_ef > 1e6
 
 
-def test_in_the_singular_band_the_integrator_holds_and_the_proportional_bound_returns():
-    """Where w(θ1) = 0 (|sin θ1| < s_min/2) ξ is frozen and the loop is the proportional one again,
-    stable iff K_f < 10.03: K_f = 12 with K_i = 6000 /s, stable on the regular set, blows up inside the
-    band (and recovers after it), K_f = 9 does not. The run crosses sin θ1 = 0 at t ≈ 0.38 s (the
-    reference θ1d = 0.3 − 0.8 sin t of tests/test_gradients.py, started on it)."""
+def test_in_the_singular_band_the_force_feedback_is_off_so_the_region_holds_across_it():
+    """Where w(θ1) = 0 (|sin θ1| < s_min/2) the integral law feeds back no force and ξ is frozen,
+    so the stability region of the regular set holds on a run that crosses sin θ1 = 0: K_f = 12
+    with K_i = 6000 /s (inside the region, outside the proportional bound 10.03) stays bounded, as
+    K_f = 9 does. (Before the feedback was gated, K_f = 12 reached 4e16 N inside the band.) The run
+    crosses sin θ1 = 0 at t ≈ 0.38 s (the reference θ1d = 0.3 − 0.8 sin t of tests/test_gradients.py,
+    started on it)."""
     crossing = {"reference": FORCE_PARAMS.reference._replace(offset=_a(0.3), amplitude=_a(-0.8)), "x0": _a([0.3, -0.8])}
     peaks = {}
     for Kf in (9.0, 12.0):
@@ -558,8 +560,8 @@ def test_in_the_singular_band_the_integrator_holds_and_the_proportional_bound_re
         values, _, metrics = _force_metrics(params, jax.tree_util.tree_map(jnp.zeros_like, params))
         assert float(metrics["masked_fraction"]) > 0.05
         peaks[Kf] = float(values[FORCE_OUTPUTS.index("peak_ef_unmasked")])
-    # K_f = 9: the rigid model's 1/sin θ1 force next to the singularity (measured 7e3 N); K_f = 12: 4e16 N.
-    assert peaks[9.0] < 1e5 and peaks[12.0] > 1e12
+    # Both: the rigid model's 1/sin θ1 force next to the singularity (hundreds of N), not a growing loop.
+    assert peaks[9.0] < 1e4 and peaks[12.0] < 1e4
 
 
 FORCE_IDEAL = Config("smc", T=1.5, force_law="integral")

@@ -165,8 +165,8 @@ def _inner_loop(config: Config, params: Params, plant, x, ref, u, d, f_measured=
         tau_a, tau_b = mpc_torque(params.gains, terms, (ref.theta[0], ref.theta[1]), ref.f)
     else:
         gains = params.gains if config.scheme == "smc" else params.gains.smc
-        xi = force_integral[0] if force_integral else None
-        tau_a, tau_b = smc_torque(gains, terms, *_inner_reference(config, params, ref, u), ref.f, xi)
+        xi, w = (force_integral[0], _force_weight(config, params, terms)) if force_integral else (None, None)
+        tau_a, tau_b = smc_torque(gains, terms, *_inner_reference(config, params, ref, u), ref.f, xi, w)
     if f_measured:
         fed_back = f_measured[0] if force_noise is None else f_measured[0] + force_noise
         loop = sampled_force_loop(reduced_terms(plant, x), x[1], tau_a, tau_b, d, params.torque_limit, config.saturation, fed_back)
@@ -178,12 +178,17 @@ def _inner_loop(config: Config, params: Params, plant, x, ref, u, d, f_measured=
     return loop, (loop.f if force_noise is None else loop.f + force_noise), terms
 
 
+def _force_weight(config: Config, params: Params, terms) -> jax.Array:
+    """The integral force law's regular-set weight w of the controller's θ1 (|sin θ1| = |J_2|/l on
+    the constraint): the force feedback and its integrator act only where the force is observable
+    (MODEL.md §3, `legjax.controllers.smc`)."""
+    return _smoothstep_regular(jnp.abs(terms.J[1]) / params.nominal.l, config.s_min)
+
+
 def _force_integral_update(config: Config, params: Params, terms, xi, f_ref, fed_back):
-    """ξ⁺ = ξ + dt·w·(f_d − f_m) (`legjax.controllers.smc`), w the smooth regular-set weight of the
-    controller's θ1 (|sin θ1| = |J_2|/l on the constraint): the integrator holds near sin θ1 = 0,
-    where the force is unobservable and its error meaningless (MODEL.md §3)."""
-    w = _smoothstep_regular(jnp.abs(terms.J[1]) / params.nominal.l, config.s_min)
-    return xi + config.dt * w * (f_ref - fed_back)
+    """ξ⁺ = ξ + dt·w·(f_d − f_m) (`legjax.controllers.smc`): the integrator holds near sin θ1 = 0,
+    where the force is unobservable and its error meaningless."""
+    return xi + config.dt * _force_weight(config, params, terms) * (f_ref - fed_back)
 
 
 def _initial_state(config: Config, params: Params, pre: _Precomputed, noise0=None) -> LoopState:

@@ -2,9 +2,12 @@
 
 Eq. (19)'s force law f† = f_d + K_f (f_d − f) is proportional only. Under a real (sampled,
 filtered) force sensor K_f is bounded near 10 (docs/model.md, "Force sensing"), which leaves a
-model error in f of order 1/(1 + K_f). legjax adds the integral term of force control,
-f† = f_d + K_f (f_d − f_m) + K_i ξ, ξ̇ = w(θ1)·(f_d − f_m), with w the smooth regular-set weight
-(the integrator holds where the force is unobservable, MODEL.md §3). K_i = 0 is the paper's law.
+model error in f of order 1/(1 + K_f). legjax's integral force law (Config.force_law = 'integral') adds the integral term of force
+control and confines the feedback to where the force is observable:
+f† = f_d + w(θ1)·[K_f (f_d − f_m) + K_i ξ], ξ̇ = w(θ1)·(f_d − f_m), with w the smooth regular-set
+weight (MODEL.md §3). Near sin θ1 = 0 the measured force carries the rigid model's 1/sin θ1
+spike, which a sampled sensor hands back a step late, when J has moved on: fed back there it
+commanded torques of 10⁵ N·m (docs/model.md). K_i = 0 and w ≡ 1 is the paper's law.
 """
 
 from typing import NamedTuple
@@ -41,11 +44,13 @@ def smc_torque(
     ddtheta1_d: jax.Array,
     f_d: jax.Array,
     force_integral: jax.Array | None = None,
+    force_weight: jax.Array | None = None,
 ) -> tuple[tuple, tuple]:
     """Eq. (19): τ = M L θ̈r + C L θ̇r + G + K_p L r1 + Jᵀ f†, f† = f_d + K_f (f_d − f) + K_i ξ.
 
     terms are the controller's nominal model at the measured (undelayed) joint state;
-    force_integral is ξ = ∫ w·(f_d − f_m) dt (N·s), None for the paper's law. Returns the pairs
+    force_integral is ξ = ∫ w·(f_d − f_m) dt (N·s) and force_weight the regular-set weight w of
+    the integral law; None for the paper's law. Returns the pairs
     (τ_a, τ_b) with τ_j = τ_a,j + τ_b,j f, so that the force loop can be solved exactly (MODEL.md §2).
     """
     dtheta1 = terms.dtheta[0]
@@ -56,7 +61,9 @@ def smc_torque(
     ddtheta_r = ddtheta1_d + gains.Delta * de1
     # C_1(θ1, θ̇1) θ̇r of Eq. (19) is C(θ, θ̇) L θ̇r: the Coriolis matrix at the actual velocity.
     tau0 = [terms.ML[j] * ddtheta_r + terms.CL[j] * dtheta_r + terms.G[j] + gains.Kp[j] * L[j] * r1 for j in range(2)]
+    if force_integral is not None:  # the integral law: f† = f_d + w·[K_f (f_d − f) + K_i ξ]
+        w = 1.0 if force_weight is None else force_weight
+        f_ff = f_d + w * (gains.Kf * f_d + gains.Ki * force_integral)
+        return tuple(tau0[j] + terms.J[j] * f_ff for j in range(2)), tuple(-(w * gains.Kf) * terms.J[j] for j in range(2))
     f_ff = (1.0 + gains.Kf) * f_d
-    if force_integral is not None:
-        f_ff = f_ff + gains.Ki * force_integral
     return tuple(tau0[j] + terms.J[j] * f_ff for j in range(2)), tuple(-gains.Kf * terms.J[j] for j in range(2))
