@@ -26,8 +26,8 @@ def main(argv=None) -> int:
     jax.config.update("jax_enable_x64", True)
     from legjax.config import gains_from_dict
     from legjax.io import write_json
-    from legjax.tune import _options_from_json
-    from legjax.tuning.evaluation import summarise
+    from legjax.tuning import TuneOptions
+    from legjax.tuning.evaluation import smc_variant, summarise
     from legjax.tuning.objective import batch_metrics_jit
     from legjax.tuning.optimize import heldout_batch
 
@@ -38,7 +38,7 @@ def main(argv=None) -> int:
     p.add_argument("--smc", default=None, help="a tuned smc gains.json to evaluate on the same scenarios")
     args = p.parse_args(argv)
     record = json.load(open(args.gains))
-    base = dataclasses.replace(_options_from_json(record["options"]), test=args.n)
+    base = dataclasses.replace(TuneOptions.from_json(record["options"]), test=args.n)
     rows = []
     for bias in ("drawn", "0"):
         knobs = tuple(k for k in base.knobs if k[0] != "encoder_bias") + ((("encoder_bias", (0.0, 0.0)),) if bias == "0" else ())
@@ -48,9 +48,7 @@ def main(argv=None) -> int:
         batch = heldout_batch(options)
         runs = [(f"sp, feedback {fb}", dataclasses.replace(config, outer_feedback=fb), params) for fb in ("on", "cut")]
         if args.smc:
-            from legjax.tuning.evaluation import _smc_variant
-
-            runs.append(("smc alone", *_smc_variant(options, args.smc)))
+            runs.append(("smc alone", *smc_variant(options, args.smc)))
         for label, run_config, run_params in runs:
             m = batch_metrics_jit(run_config, run_params, batch)
             s = summarise(m)

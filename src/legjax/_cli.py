@@ -115,15 +115,16 @@ def rhmpc_options(args) -> dict:
     return {field: getattr(args, name) for name, field in _RHMPC_OPTIONS if getattr(args, name, None) is not None}
 
 
-def add_scenario_arguments(parser) -> None:
+def add_scenario_arguments(parser, defaults: str = "") -> None:
     """--scenario, --knob, --outer-feedback, --z0-mode and --force-law (MODEL.md §9), shared by
-    simulate and mc; `scenario_options(args)` turns them into a Family and Config fields."""
+    simulate, mc and tune; `scenario_options(args)` turns them into a Family and Config fields.
+    defaults: a note on the command's own defaults, appended to --scenario's help."""
     from legjax.config import FORCE_LAWS, OUTER_FEEDBACK, Z0_MODES
     from legjax.scenarios import FAMILIES
 
     parser.add_argument("--scenario", default=None, choices=tuple(FAMILIES),
                         help="scenario family (MODEL.md §9): paper (the default: the paper's one scenario) or realistic; "
-                             "each rollout draws its knobs from its key")  # fmt: skip
+                             "each rollout draws its knobs from its key" + (f"; {defaults}" if defaults else ""))  # fmt: skip
     parser.add_argument("--knob", action="append", default=[], metavar="NAME=LO:HI|NAME=VALUE",
                         help="override a knob of the scenario family: a range, a fixed value, noise=on|off or "
                              "force_sensor=KIND (repeatable)")  # fmt: skip
@@ -144,15 +145,12 @@ def scenario_options(args):
     command's own path, as before scenarios existed. ValueError names a bad knob."""
     import dataclasses
 
-    from legjax.config import FORCE_SENSORS
     from legjax.scenarios import family, parse_knob
 
     knobs = dict(parse_knob(text) for text in args.knob)
     fam = None
     if args.scenario is not None or knobs:
-        fam = family(args.scenario or "paper", **knobs)
-        if fam.force_sensor is not None and fam.force_sensor not in FORCE_SENSORS:
-            raise ValueError(f"--knob force_sensor={fam.force_sensor!r} is not one of {list(FORCE_SENSORS)}")
+        fam = family(args.scenario or "paper", **knobs)  # Family checks every knob and its force sensor
         if getattr(args, "force_sensor", None) is not None:
             fam = dataclasses.replace(fam, force_sensor=args.force_sensor)
     fields = {name: getattr(args, name) for name in ("outer_feedback", "z0_mode", "force_law") if getattr(args, name) is not None}

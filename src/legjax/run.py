@@ -11,6 +11,7 @@ from legjax.config import _DELAY_SCHEMES, LADRC_SCHEMES, Config, Params, default
 from legjax.io import load_gains_file
 from legjax.metrics import compute_metrics, metrics_to_json
 from legjax.rollout import Trajectory, rollout
+from legjax.scenarios import settle_time
 
 
 class Run(NamedTuple):
@@ -37,14 +38,6 @@ def scenario_family(scenario=None, knobs: dict | None = None):
     if scenario is not None and not isinstance(scenario, str):
         raise ValueError(f"scenario={scenario!r} must be a family name or a legjax.scenarios.Family")
     return family(scenario or "paper", **(knobs or {}))
-
-
-def settle_time(T: float) -> float:
-    """t_s of the settled metrics of a scenario run: MODEL.md §9's 10 s, or T/2 on a shorter
-    horizon (the tuning loss's rule)."""
-    from legjax.scenarios import SETTLE_TIME
-
-    return min(SETTLE_TIME, 0.5 * T)
 
 
 def nominal_delay(scheme: str, delay: float | None) -> float:

@@ -30,6 +30,12 @@ from legjax.noise import no_noise, realistic_noise
 SETTLE_TIME = 10.0  # s, t_s of MODEL.md §9's settled window
 
 
+def settle_time(T: float) -> float:
+    """t_s of the settled metrics: MODEL.md §9's 10 s, or T/2 on a shorter horizon (the tuner's
+    10 s stage, short test runs)."""
+    return min(SETTLE_TIME, 0.5 * T)
+
+
 class Knobs(NamedTuple):
     """One scenario's values (arrays; a batch of scenarios has a leading axis on each)."""
 
@@ -97,6 +103,10 @@ class Family:
                 raise ValueError(f"scenario knob {name} must be ≥ 0 s, got {getattr(self, name)[0]!r}")
         if not isinstance(self.noise, bool):
             raise ValueError(f"scenario noise={self.noise!r} must be True or False")
+        from legjax.config import FORCE_SENSORS
+
+        if self.force_sensor is not None and self.force_sensor not in FORCE_SENSORS:
+            raise ValueError(f"scenario force_sensor={self.force_sensor!r} is not one of {list(FORCE_SENSORS)}")
 
     @property
     def has_load(self) -> bool:

@@ -68,7 +68,8 @@ def main(argv: list[str] | None = None) -> int:
         start_jax()
         import jax
 
-        from legjax.run import _seed, configure, scenario_params, settle_time
+        from legjax.run import _seed, configure, scenario_params
+        from legjax.scenarios import settle_time
 
         _seed(args.seed)
         config, params = configure(

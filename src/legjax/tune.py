@@ -20,6 +20,7 @@ from legjax._cli import (
     UsageError,
     add_force_sensor_arguments,
     add_saturation_argument,
+    add_scenario_arguments,
     announce_float64,
     check_out_dir,
     fail,
@@ -61,13 +62,8 @@ def _parser() -> ArgumentParser:
                    help="gradient mode (default forward: faster for the default gains, memory independent of T; reverse for rhmpc)")
     p.add_argument("--weights", default=None, help="weights of ISE_θ1, ISE_f, the torque penalty and (optional 4th) the settled ISE_θ1 "
                    "(default 1,1,1,1 for sp, else 1,1,1)")
-    p.add_argument("--scenario", default=None, choices=("paper", "realistic"),
-                   help="scenario family of training and held-out rollouts (MODEL.md §9; default realistic for sp, else paper)")
-    p.add_argument("--knob", action="append", default=[], metavar="NAME=LO:HI", help="override a scenario knob's range or value (repeatable)")
-    p.add_argument("--z0-mode", default=None, choices=("absolute", "relative"),
-                   help="LESO initial state: the paper's absolute ẑ(0) or relative to the first measurement (default relative for sp)")
-    p.add_argument("--force-law", default=None, choices=("proportional", "integral"),
-                   help="SMC force law: the paper's proportional (Eq. 19) or with the tunable integral term K_i (default integral for sp)")
+    add_scenario_arguments(p, defaults="tune's sp defaults: --scenario realistic --z0-mode relative --force-law integral; "
+                                        "--outer-feedback is evaluated as an ablation, not tuned")  # fmt: skip
     p.add_argument("--baseline-smc", default=None, metavar="GAINS.json",
                    help="tuned smc gains to set beside the result in the scenario evaluation (the ablation 'SMC alone')")
     p.add_argument("--no-adversary", action="store_true", help="skip the gradient search for the worst scenario")
@@ -103,7 +99,20 @@ def _options_from_args(args):
             raise ValueError(f"--weights {args.weights!r} must be three or four comma-separated numbers")
     from legjax.scenarios import parse_knob
 
+    if args.outer_feedback is not None:
+        raise ValueError("--outer-feedback is not tuned: the run evaluates the cut beside the result (the ablation); "
+                         "use it with simulate or mc")  # fmt: skip
     knobs = tuple(parse_knob(item) for item in args.knob)
+    # The tuner's force sensing is --force-sensor's (one option for training and evaluation); a
+    # force_sensor knob says the same thing.
+    sensor_knobs = [value for name, value in knobs if name == "force_sensor"]
+    if sensor_knobs:
+        from legjax.config import FORCE_SENSORS
+
+        if sensor_knobs[-1] not in FORCE_SENSORS or (args.force_sensor is not None and args.force_sensor != sensor_knobs[-1]):
+            raise ValueError(f"--knob force_sensor={sensor_knobs[-1]!r} must be one of {list(FORCE_SENSORS)} and agree with --force-sensor")
+        args.force_sensor = sensor_knobs[-1]
+        knobs = tuple(k for k in knobs if k[0] != "force_sensor")
     bounds = []
     for item in args.bound:
         try:
@@ -140,12 +149,7 @@ def _options_to_json(options) -> dict:
 def _options_from_json(data: dict):
     from legjax.tuning import TuneOptions
 
-    values = dict(data)
-    values["tune"] = tuple(values["tune"]) if values.get("tune") is not None else None
-    values["bounds"] = tuple(tuple(b) for b in values.get("bounds", ()))
-    values["weights"] = tuple(values["weights"])
-    values["knobs"] = tuple((name, tuple(v) if isinstance(v, list) else v) for name, v in values.get("knobs", ()))
-    return TuneOptions(**values)
+    return TuneOptions.from_json(data)
 
 
 def _read_run(directory: Path) -> dict:

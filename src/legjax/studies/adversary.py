@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from legjax.metrics import rollout_metrics
-from legjax.scenarios import ADVERSARY_KNOBS, Family, Knobs, knob_box
+from legjax.scenarios import ADVERSARY_KNOBS, Family, Knobs, knob_box, settle_time
 
 
 def _box(fam: Family):
@@ -48,7 +48,7 @@ def worst_case(config, params, fam: Family, keys, knobs: Knobs, scores: np.ndarr
     lo, hi = jnp.asarray(lo, dtype), jnp.asarray(hi, dtype)
     span = jnp.where(hi > lo, hi - lo, 1.0)
     scores = np.asarray(scores, dtype=np.float64)
-    t_settle = 10.0 if config.T > 10.0 else 0.5 * config.T
+    t_settle = settle_time(config.T)
 
     def objective(u, key, kn):
         m = rollout_metrics(config, apply(params, _with(kn, lo + span * u, sizes, kn)), key, t_settle=t_settle)

@@ -56,7 +56,7 @@ class Study:
     delays: tuple[float, ...] | None = None  # sensor delay grid (s); None keeps params.sensor_delay
     chunk: int = 128  # rollouts per device per call: the unit of work and of the chunk files (see Chunk)
     t_settle: float | None = None  # also report metrics over t ≥ t_settle (metrics.compute_metrics); with a
-    # scenario, None means legjax.run.settle_time(T) (10 s, or T/2 on a shorter horizon)
+    # scenario, None means legjax.scenarios.settle_time(T) (10 s, or T/2 on a shorter horizon)
     scenario: scenarios.Family | None = None  # each sample's knobs drawn from this family (None: no knobs)
     corners: bool = False  # the knobs are the corner set of the scenario's plant and delay factor bounds
 
@@ -123,7 +123,7 @@ class Study:
             raise ValueError(f"the longest true sensor delay, {longest:g} s (delay_factor up to {fam.delay_factor[1]:g}), exceeds "
                              f"Config.max_delay={self.config.max_delay!r} s, the delay lines' capacity")  # fmt: skip
         if self.t_settle is None:
-            from legjax.run import settle_time
+            from legjax.scenarios import settle_time
 
             object.__setattr__(self, "t_settle", settle_time(self.config.T))
 

@@ -63,7 +63,9 @@ def _paper_structure(options, force_sensor: str, kf: float | None):
     return config, params._replace(gains=gains)
 
 
-def _smc_variant(options, path: str):
+def smc_variant(options, path: str):
+    """(Config, Params) of a tuned smc gains file in the run's family and force sensing, its force
+    law the one its K_i implies."""
     from legjax.io import load_gains_file
     from legjax.config import gains_from_dict
 
@@ -82,7 +84,7 @@ def variants(tuner, tuned_gains) -> dict:
     if config.scheme == "sp":
         out["tuned, outer feedback cut"] = (dataclasses.replace(config, outer_feedback="cut"), params)
     if options.baseline_smc:
-        out["tuned smc alone"] = _smc_variant(options, options.baseline_smc)
+        out["tuned smc alone"] = smc_variant(options, options.baseline_smc)
     if config.scheme in ("ladrc4", "sp"):
         out["Table 2, ideal force sensing"] = _paper_structure(options, "ideal", None)
         if options.force_sensor == "lowpass":

@@ -40,13 +40,6 @@ class Normalisers(NamedTuple):
     ise_theta1_settled: jax.Array | float = 1.0
 
 
-def settle_time(config: Config) -> float:
-    """t_s of the loss's settled window: MODEL.md §9's 10 s, or T/2 on a shorter horizon."""
-    from legjax.scenarios import SETTLE_TIME
-
-    return min(SETTLE_TIME, 0.5 * config.T)
-
-
 class ScenarioBatch(NamedTuple):
     """Training rollouts that each run a scenario of their own (`legjax.scenarios`): keys (B, 2)
     and the scenarios' Knobs, each with a leading axis B."""
@@ -68,7 +61,9 @@ class PlantBatch(NamedTuple):
 def batch_metrics(config: Config, params: Params, keys, checkpoint: int | None = None) -> dict[str, jax.Array]:
     """Metrics of MODEL.md §7 plus the torque penalty, for each key (vmapped; no trajectory is kept).
     `keys` is an array of PRNG keys (the nominal plant), a PlantBatch or a ScenarioBatch."""
-    t_settle = settle_time(config)
+    from legjax.scenarios import settle_time
+
+    t_settle = settle_time(config.T)
     if isinstance(keys, ScenarioBatch):
         from legjax.scenarios import apply
 

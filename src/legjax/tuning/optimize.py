@@ -169,6 +169,16 @@ class TuneOptions:
             raise ValueError(f"spread={self.spread!r} must be a number of decades in (0, 3]")
 
     @classmethod
+    def from_json(cls, data: dict) -> "TuneOptions":
+        """The options as run.json and gains.json store them (lists for tuples)."""
+        values = dict(data)
+        values["tune"] = tuple(values["tune"]) if values.get("tune") is not None else None
+        values["bounds"] = tuple(tuple(b) for b in values.get("bounds", ()))
+        values["weights"] = tuple(values["weights"])
+        values["knobs"] = tuple((name, tuple(v) if isinstance(v, list) else v) for name, v in values.get("knobs", ()))
+        return cls(**values)
+
+    @classmethod
     def recommended(cls, scheme: str, **overrides) -> "TuneOptions":
         """The command line's defaults: these options with the scheme's RECOMMENDED values, then
         `overrides` (None values count as not given)."""
@@ -188,7 +198,9 @@ class TuneOptions:
     @property
     def nominal_delay(self) -> float:
         """The sensor delay D^s the predictor assumes (s): --delay, or the scheme's default."""
-        return float(self.delay) if self.delay is not None else (2.0 if self.scheme in ("ladrc4", "sp") else 0.0)
+        from legjax.run import nominal_delay
+
+        return nominal_delay(self.scheme, self.delay)
 
     def setup(self, T: float) -> tuple[Config, Params]:
         from legjax.noise import realistic_noise
