@@ -133,6 +133,8 @@ def add_scenario_arguments(parser, defaults: str = "") -> None:
     parser.add_argument("--z0-mode", default=None, choices=Z0_MODES,
                         help="LADRC schemes: the LESO's initial state, absolute ẑ(0) = z0 (the default) or relative to its first "
                              "measurement")  # fmt: skip
+    parser.add_argument("--smith-filter", default=None, choices=("on", "off"),
+                        help="sp: the filtered Smith predictor, its time constant the gain Tf (default off)")
     parser.add_argument("--force-law", default=None, choices=FORCE_LAWS,
                         help="SMC force law: proportional (Eq. 19, the default) or integral (adds K_i of the gains)")
 
@@ -154,4 +156,6 @@ def scenario_options(args):
         if getattr(args, "force_sensor", None) is not None:
             fam = dataclasses.replace(fam, force_sensor=args.force_sensor)
     fields = {name: getattr(args, name) for name in ("outer_feedback", "z0_mode", "force_law") if getattr(args, name) is not None}
+    if args.smith_filter is not None:
+        fields["smith_filter"] = args.smith_filter == "on"
     return fam, fields

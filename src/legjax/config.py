@@ -85,6 +85,9 @@ class Config:
       (the paper's): no load step, and a load ≠ 0 is refused.
     force_law: the SMC's force law: 'proportional' (Eq. 19, the paper's) or 'integral' (adds
       K_i ξ, ξ̇ = f_d − f_m on the regular set; `legjax.controllers.smc`). Schemes with an SMC only.
+    smith_filter: the filtered Smith predictor (sp only): the correction y − ŷ(t − D') passes a
+      first-order lowpass of time constant `gains.Tf` before it reaches the LESO
+      (`controllers.smith_predictor.filtered_correction`); False (the paper's): none.
     outer_feedback: 'on', or 'cut' (sp only): the LESO sees only the predictor's ŷ, never the
       delayed measurement y (the ablation of docs/tuning.md: what the delayed feedback is worth).
     z0_mode: the LESO's initial state: 'absolute' (the paper's ẑ(0) = z0) or 'relative'
@@ -117,6 +120,7 @@ class Config:
     force_law: str = "proportional"
     outer_feedback: str = "on"
     z0_mode: str = "absolute"
+    smith_filter: bool = False
 
     def __post_init__(self):
         _one_of("scheme", self.scheme, SCHEMES)
@@ -128,13 +132,15 @@ class Config:
         _one_of("outer_feedback", self.outer_feedback, OUTER_FEEDBACK)
         _one_of("z0_mode", self.z0_mode, Z0_MODES)
         _one_of("force_law", self.force_law, FORCE_LAWS)
-        for name in ("sensor_errors", "load_step"):
+        for name in ("sensor_errors", "load_step", "smith_filter"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name}={getattr(self, name)!r} must be True or False")
         if self.force_law != "proportional" and self.scheme in ("mpc", "rhmpc"):
             raise ValueError(f"force_law={self.force_law!r} applies only to the schemes with an SMC, not {self.scheme!r}")
         if self.outer_feedback == "cut" and self.scheme != "sp":
             raise ValueError(f"outer_feedback='cut' applies only to scheme 'sp' (the LESO then sees the predictor's ŷ alone), not {self.scheme!r}")
+        if self.smith_filter and self.scheme != "sp":
+            raise ValueError(f"smith_filter=True applies only to scheme 'sp' (the Smith predictor), not {self.scheme!r}")
         if self.z0_mode != "absolute" and self.scheme not in LADRC_SCHEMES:
             raise ValueError(f"z0_mode={self.z0_mode!r} applies only to the LADRC schemes {LADRC_SCHEMES} (the LESO's initial state)")
         dt, T = _positive_float("dt", self.dt), _positive_float("T", self.T)
@@ -302,12 +308,12 @@ def default_params(config: Config) -> Params:
 
 _GAIN_TYPES = {"mpc": MPCGains, "smc": SMCGains, "ladrc": LADRCSMCGains, "ladrc4": LADRCSMCGains, "sp": LADRCSMCGains,
                "rhmpc": RHMPCGains}  # fmt: skip
-_NONNEGATIVE_GAINS = ("Ki",)
+_NONNEGATIVE_GAINS = ("Ki", "Tf")
 _POSITIVE_GAINS = ("Kp", "Kf", "Delta", "omega_o", "omega_c", "b0", "k1", "k2", "k3", "q_theta", "q_dtheta", "q_f", "r_dtau")
 # Gains a gains file may leave out, with the value that reproduces files written before they
 # existed: k_ff = 0 is the paper's set-point mode, k_pv = 0 the paper's Smith predictor (Eq. 30).
 # K_i = 0 is the paper's proportional force law (Eq. 19).
-_OPTIONAL_GAINS = {scheme: {"k_ff": 0.0, "k_pv": 0.0, "Ki": 0.0} for scheme in ("ladrc", "ladrc4", "sp")}
+_OPTIONAL_GAINS = {scheme: {"k_ff": 0.0, "k_pv": 0.0, "Ki": 0.0, "Tf": 0.0} for scheme in ("ladrc", "ladrc4", "sp")}
 _OPTIONAL_GAINS["smc"] = {"Ki": 0.0}
 
 
@@ -482,6 +488,9 @@ def validate(config: Config, params: Params) -> None:
     ki = getattr(params.gains, "Ki", None)
     if ki is not None and not isinstance(ki, jax.core.Tracer) and float(np.asarray(ki)) != 0 and config.force_law != "integral":
         raise ValueError(f"gain Ki={float(np.asarray(ki))!r} needs Config(force_law='integral'); the paper's law (Eq. 19) has no integral term")
+    tf = getattr(params.gains, "Tf", None)
+    if tf is not None and not isinstance(tf, jax.core.Tracer) and float(np.asarray(tf)) != 0 and not config.smith_filter:
+        raise ValueError(f"gain Tf={float(np.asarray(tf))!r} needs Config(smith_filter=True) (scheme 'sp'): without it the Smith predictor is unfiltered")
     load = _leaf("disturbance.load", params.disturbance.load, (2,))
     if load is not None and np.any(load != 0) and not config.load_step:
         raise ValueError(f"disturbance.load={load.tolist()!r} needs Config(load_step=True); without it there is no load step")

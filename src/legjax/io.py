@@ -188,5 +188,18 @@ def load_gains_file(path: str | os.PathLike, scheme: str) -> dict:
     return data
 
 
+STRUCTURE_FIELDS = ("z0_mode", "force_law", "smith_filter")
+
+
+def load_gains_structure(path: str | os.PathLike) -> dict:
+    """The Config fields a tuner's gains file says its gains were tuned with ("structure": the LESO's
+    ẑ(0) mode, the force law, the Smith filter), or {} for a file without them."""
+    data = json.loads(Path(path).read_text(), parse_constant=_reject_constant)  # load_gains_file checked it
+    structure = data.get("structure") if isinstance(data, dict) else None
+    if not isinstance(structure, dict):
+        return {}
+    return {name: structure[name] for name in STRUCTURE_FIELDS if name in structure}
+
+
 def _reject_constant(name: str):
     raise ValueError(f"{name} is not allowed in a gains file")

@@ -40,7 +40,7 @@ from legjax.controllers.ladrc import controller_gains, ladrc_control, leso_discr
 from legjax.controllers.mpc import mpc_torque
 from legjax.controllers.rhmpc import cold_start, plan_of, rhmpc_command
 from legjax.controllers.smc import smc_torque
-from legjax.controllers.smith_predictor import smith_measurement
+from legjax.controllers.smith_predictor import filtered_correction, smith_measurement
 from legjax.disturbance import disturbance, draw
 from legjax.force_loop import sampled_force_loop, solve_force_loop
 from legjax.noise import draw_unit_noise
@@ -96,6 +96,7 @@ class LoopState(NamedTuple):
     control_buffer: jax.Array  # D^c delay line on u, or (0,)
     f_measured: tuple  # the sampled force sensor's output (f_m,), or () for the ideal sensor
     force_integral: tuple  # the SMC's integral of the force error ξ (N·s), or () without an SMC
+    smith_correction: tuple  # the filtered Smith predictor's correction c_f (rad), or ()
     mpc: tuple  # rhmpc's QP solution (a controllers.rhmpc.Warm), whose first move is the torque held, or ()
     diverged: jax.Array  # () bool
     t_diverged: jax.Array  # () s
@@ -198,7 +199,7 @@ def _initial_state(config: Config, params: Params, pre: _Precomputed, noise0=Non
     x0 = (params.x0[0], params.x0[1])
     state = LoopState(
         x=x0, z=(), sensor=(), sensor_buffer=empty, predictor_sensor=(), predictor_buffer=empty, model_x=(),
-        control_buffer=empty, f_measured=(), force_integral=(), mpc=(), diverged=jnp.asarray(False),
+        control_buffer=empty, f_measured=(), force_integral=(), smith_correction=(), mpc=(), diverged=jnp.asarray(False),
         t_diverged=jnp.asarray(-1.0, dtype=dtype),
     )  # fmt: skip
     if _has_force_integral(config):
@@ -237,6 +238,8 @@ def _initial_state(config: Config, params: Params, pre: _Precomputed, noise0=Non
         # predictor's delay line still holds ŷ(0): ŷ_seen(0) + (y(0) − ŷ(0)), written y(0) + (ŷ_seen(0) − ŷ(0))
         # so that it is y(0) bit for bit where the blend vanishes (k_pv = 0, or S' of unit DC gain).
         y_hat_seen0 = y_hat0 + params.gains.k_pv * (source0 - y_hat0) if config.sensor else y_hat0
+        if config.smith_filter:  # the filter starts at the first correction, y(0) − ŷ(0)
+            updates["smith_correction"] = (first_measurement - y_hat0,)
         if config.outer_feedback == "cut":
             first_measurement = y_hat_seen0
         else:
@@ -279,7 +282,14 @@ def _outer_loop(config: Config, params: Params, pre: _Precomputed, state: LoopSt
         if config.sensor:  # k_pv blends the sensed prediction S'(θ̂1) with θ̂1 itself (0: Eq. 30)
             y_hat = y_hat + params.gains.k_pv * (source - y_hat)
         # Cut (an ablation): the LESO sees the prediction alone, never the delayed measurement.
-        measurement = y_hat if config.outer_feedback == "cut" else smith_measurement(y, y_hat, y_hat_delayed)
+        if config.outer_feedback == "cut":
+            measurement = y_hat
+        elif config.smith_filter:
+            c_f = filtered_correction(state.smith_correction[0], y - y_hat_delayed, params.gains.Tf, dt)
+            nxt["smith_correction"] = (c_f,)
+            measurement = y_hat + c_f
+        else:
+            measurement = smith_measurement(y, y_hat, y_hat_delayed)
     u_cmd = ladrc_control(params.gains.ladrc, pre.beta_c, state.z, ref.theta1)
     u = u_cmd
     if state.control_buffer.shape[0]:
@@ -348,7 +358,8 @@ def _step(config: Config, params: Params, pre: _Precomputed, state: LoopState, i
     nxt["x"] = rk4_step(params.plant, x, (loop.tau_applied[0] + d0, loop.tau_applied[1] + d1), dt)
 
     candidate = state._replace(**nxt)
-    finite = _all_finite((candidate.x, candidate.z, candidate.model_x, candidate.f_measured, candidate.force_integral, candidate.mpc,
+    finite = _all_finite((candidate.x, candidate.z, candidate.model_x, candidate.f_measured, candidate.force_integral,
+                          candidate.smith_correction, candidate.mpc,
                           loop.f, loop.tau_cmd, u))  # fmt: skip
     bad = ~finite | (jnp.abs(candidate.x[0]) > THETA1_LIMIT) | (jnp.abs(candidate.x[1]) > DTHETA1_LIMIT)
     # Steps past the horizon only pad a segmented scan to whole segments: they change nothing.

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from legjax.config import _DELAY_SCHEMES, LADRC_SCHEMES, Config, Params, default_params, gains_from_dict
-from legjax.io import load_gains_file
+from legjax.io import load_gains_file, load_gains_structure
 from legjax.metrics import compute_metrics, metrics_to_json
 from legjax.rollout import Trajectory, rollout
 from legjax.scenarios import settle_time
@@ -51,6 +51,10 @@ def scenario_params(params: Params, fam, key: jax.Array):
 
     knobs = draw(fam, key, jnp.asarray(params.x0).dtype)
     return apply(params, knobs, fam), knobs
+
+
+def _nonzero(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and value != 0
 
 
 def _seed(seed) -> int:
@@ -110,7 +114,14 @@ def configure(
     if control_delay and "max_control_delay" not in options:
         options["max_control_delay"] = float(control_delay)
     if isinstance(gains, (str, os.PathLike)):
-        gains = load_gains_file(gains, scheme)
+        path, gains = gains, load_gains_file(gains, scheme)
+        for name, value in load_gains_structure(path).items():  # what the gains were tuned with, unless told otherwise
+            options.setdefault(name, value)
+    if isinstance(gains, dict):  # a K_i or T_f ≠ 0 says which law and predictor the gains are for
+        if _nonzero(gains.get("Ki")):
+            options.setdefault("force_law", "integral")
+        if _nonzero(gains.get("Tf")) and scheme == "sp":
+            options.setdefault("smith_filter", True)
     if scheme in LADRC_SCHEMES and isinstance(gains, dict) and "order" not in options:
         z0 = gains.get("z0")  # N + 1 components: a LADRC gains set carries its LESO order N
         if isinstance(z0, (list, tuple)) and len(z0) >= 2:

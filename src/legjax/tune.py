@@ -135,6 +135,7 @@ def _options_from_args(args):
         spread=args.spread, population_steps=args.population_steps, force_sensor=args.force_sensor,
         force_bandwidth=args.force_bandwidth, conditions=not args.no_conditions, scenario=args.scenario,
         knobs=knobs or None, z0_mode=args.z0_mode, force_law=args.force_law, baseline_smc=args.baseline_smc,
+        smith_filter=None if args.smith_filter is None else args.smith_filter == "on",
         adversary=False if args.no_adversary else None,
     )  # fmt: skip
     return options
@@ -497,6 +498,9 @@ def _finish(tuner, state, out: Path, elapsed: float, say: _Say) -> int:
     write_json(out / "gains.json", json_safe({
         "scheme": options.scheme,
         "gains": gains_to_dict(tuned),
+        # What the gains mean: `simulate --gains` and `mc --gains` replay the loop with this structure.
+        "structure": {"order": tuner.config.order, "z0_mode": tuner.config.z0_mode, "force_law": tuner.config.force_law,
+                      "smith_filter": tuner.config.smith_filter},
         "baseline_gains": gains_to_dict(tuner.params.gains),
         "tuned": tuner.space.labels,
         "loss": {

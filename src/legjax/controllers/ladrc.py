@@ -47,6 +47,7 @@ class LADRCSMCGains(NamedTuple):
     k_ff: jax.Array = 0.0
     k_pv: jax.Array = 0.0
     Ki: jax.Array = 0.0  # the SMC's integral force gain (1/s; legjax.controllers.smc); 0: Eq. (19)
+    Tf: jax.Array = 0.0  # the filtered Smith predictor's time constant (s; Config.smith_filter); 0: no filter
 
     @property
     def ladrc(self) -> LADRCGains:
@@ -66,7 +67,7 @@ def table2_ladrc_smc(order: int) -> LADRCSMCGains:
     else:
         omega_o, omega_c, b0, z0 = 5.0, 10.0, 100.0, [0.0] * (order + 1)
     a = jnp.asarray
-    return LADRCSMCGains(a(omega_o), a(omega_c), a(b0), a(z0), a([5.0, 2.0]), a(140.0), a(0.3), a(0.0), a(0.0), a(0.0))
+    return LADRCSMCGains(a(omega_o), a(omega_c), a(b0), a(z0), a([5.0, 2.0]), a(140.0), a(0.3), a(0.0), a(0.0), a(0.0), a(0.0))
 
 
 def observer_gains(omega_o: jax.Array, order: int) -> jax.Array:

@@ -15,6 +15,16 @@ import jax
 PREDICTORS = ("oracle", "model")
 
 
+def filtered_correction(previous: jax.Array, correction: jax.Array, Tf: jax.Array, dt: float) -> jax.Array:
+    """The filtered Smith predictor's correction (Normey-Rico and Camacho): y − ŷ(t − D') through
+    a first-order lowpass of time constant Tf (s), backward Euler, c_f,k = c_f,k−1 + α (c_k − c_f,k−1)
+    with α = dt/(Tf + dt). The delay error's signature, y − ŷ(t − D') ≈ ŷ(t − D) − ŷ(t − D') at the
+    reference's frequency, is attenuated by ≈ 1/(ω Tf) while a load's or a bias's offset passes:
+    the predictor's known sensitivity to delay error (docs/model.md). Tf = 0 passes c through."""
+    alpha = dt / (Tf + dt)
+    return previous + alpha * (correction - previous)
+
+
 def smith_measurement(y: jax.Array, y_hat: jax.Array, y_hat_delayed: jax.Array) -> jax.Array:
     """The LESO input of the LADRC-SMC-SP scheme: ŷ + (y − ŷ(t − D's))."""
     return y_hat + (y - y_hat_delayed)

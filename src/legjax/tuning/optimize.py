@@ -87,6 +87,7 @@ class TuneOptions:
     knobs: tuple = ()  # (name, value) overrides of the family's knobs
     z0_mode: str = "absolute"  # Config.z0_mode (LADRC schemes): 'relative' starts the LESO at its first measurement
     force_law: str = "proportional"  # Config.force_law: 'integral' adds the tunable K_i
+    smith_filter: bool = False  # Config.smith_filter (sp): the filtered Smith predictor, its tunable Tf
     baseline_smc: str | None = None  # a tuned smc gains file set beside the result in the scenario evaluation
     adversary: bool = True  # search the worst scenario by gradient after tuning (scenario families only)
 
@@ -213,6 +214,8 @@ class TuneOptions:
             extra["z0_mode"] = self.z0_mode
         if self.force_law != "proportional":
             extra["force_law"] = self.force_law
+        if self.smith_filter:
+            extra["smith_filter"] = True
         fam = self.family
         extra.update({k: v for k, v in config_options(fam, self.nominal_delay).items() if k != "force_sensor"})
         config, params = configure(
@@ -227,7 +230,7 @@ class TuneOptions:
     def space(self) -> TuningSpace:
         names = list(self.tune) if self.tune is not None else None
         return make_space(self.scheme, names, {n: (lo, hi) for n, lo, hi in self.bounds}, order=self.order,
-                          force_integral=self.force_law == "integral")  # fmt: skip
+                          force_integral=self.force_law == "integral", smith_filter=self.smith_filter)  # fmt: skip
 
 
 # What `python -m legjax.tune` uses unless told otherwise, per scheme (docs/tuning.md, "Defaults").
@@ -240,7 +243,7 @@ RECOMMENDED: dict[str, dict] = {
     # sp since issue 24: trained on the realistic scenarios of MODEL.md §9, the LESO started at its
     # first measurement, the integral force law; judged on 256 held-out scenarios.
     "sp": {"starts": 64, "order": 2, "predictor": "model", "batch": 8, "force_sensor": "lowpass", "scenario": "realistic",
-           "z0_mode": "relative", "force_law": "integral", "weights": (1.0, 1.0, 1.0, 1.0), "test": 256,
+           "z0_mode": "relative", "force_law": "integral", "smith_filter": True, "weights": (1.0, 1.0, 1.0, 1.0), "test": 256,
            "steps": 50, "short_steps": 35, "patience": 8},
     # rhmpc: a QP per 10 ms makes each rollout ~10x an smc one, and jaxopt's implicit
     # differentiation is a custom VJP, which forward mode cannot go through.
@@ -312,6 +315,7 @@ def applied_updates(opt_state) -> int:
 
 
 KI_START = 100.0  # 1/s: the start of a tuned K_i (docs/tuning.md)
+TF_START = 2.0  # s: the start of a tuned Smith filter, the predictor's delay D
 
 
 @dataclasses.dataclass
@@ -378,6 +382,9 @@ class Tuner:
             start = min(max(KI_START, ki.lower), ki.upper)
             gains = gains._replace(Ki=jnp.asarray(start))
             self.notes.append(f"K_i starts at {start:g} 1/s (Table 2 has no integral force term)")
+        if "Tf" in labels and float(gains.Tf) == 0.0:
+            gains = gains._replace(Tf=jnp.asarray(TF_START))
+            self.notes.append(f"the Smith predictor's filter starts at Tf = {TF_START:g} s (Table 2 has no filter)")
         if self.config.z0_mode == "relative" and hasattr(gains, "z0") and bool(np.any(np.asarray(gains.z0) != 0)):
             gains = gains._replace(z0=jnp.zeros_like(gains.z0))
             self.notes.append("ẑ(0) is relative to the LESO's first measurement: its offsets start at 0")
