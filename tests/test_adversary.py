@@ -87,3 +87,17 @@ def test_the_worst_case_reproduces_with_its_knobs(worst):
     found = scenarios.Knobs(**{name: jnp.asarray(v) for name, v in result["knobs"].items()})
     m = rollout_metrics(config, scenarios.apply(params, found), keys[result["start_index"]], t_settle=1.0)
     assert float(m["ise_theta1_settled"]) == pytest.approx(result["value"], rel=1e-9)
+
+
+def test_the_smc_ablation_runs_at_the_sp_runs_budget(tmp_path):
+    """Tuned smc beside tuned sp: the same family, force sensor and torque limit (sp saturates by
+    default, smc does not), its force law from its K_i, no Smith filter."""
+    import json
+
+    from legjax.tuning.evaluation import smc_variant
+
+    path = tmp_path / "smc.json"
+    path.write_text(json.dumps({"scheme": "smc", "gains": {"Kp": [12.0, 9.0], "Kf": 4.0, "Delta": 5.0, "Ki": 500.0}}))
+    config, params = smc_variant(TuneOptions.recommended("sp"), str(path))
+    assert (config.scheme, config.saturation, config.force_sensor, config.force_law) == ("smc", True, "lowpass", "integral")
+    assert config.sensor_errors and config.load_step and float(params.gains.Ki) == 500.0

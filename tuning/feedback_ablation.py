@@ -4,7 +4,8 @@
         [--n 256] [--out FILE.json]
 
 Evaluates a tuned sp (its run's options from the gains file) on the held-out realistic scenarios
-with the encoder bias as drawn and with it fixed at 0, each with the outer feedback on and cut
+as drawn, with the encoder bias fixed at 0, with the load step fixed at 0, and with both at 0,
+each with the outer feedback on and cut
 (the LESO sees the predictor's ŷ alone), and, with --smc, a tuned smc alone on the same scenarios;
 prints settled ISE θ1 (p50/p95/max) and divergence.
 """
@@ -40,8 +41,9 @@ def main(argv=None) -> int:
     record = json.load(open(args.gains))
     base = dataclasses.replace(TuneOptions.from_json(record["options"]), test=args.n)
     rows = []
-    for bias in ("drawn", "0"):
-        knobs = tuple(k for k in base.knobs if k[0] != "encoder_bias") + ((("encoder_bias", (0.0, 0.0)),) if bias == "0" else ())
+    arms = {"as drawn": (), "encoder bias 0": ("encoder_bias",), "load 0": ("load",), "bias and load 0": ("encoder_bias", "load")}
+    for arm, fixed in arms.items():
+        knobs = tuple(k for k in base.knobs if k[0] not in fixed) + tuple((name, (0.0, 0.0)) for name in fixed)
         options = dataclasses.replace(base, knobs=knobs)
         config, params = options.setup(options.T)
         params = params._replace(gains=gains_from_dict(options.scheme, record["gains"], config.order))
@@ -52,9 +54,9 @@ def main(argv=None) -> int:
         for label, run_config, run_params in runs:
             m = batch_metrics_jit(run_config, run_params, batch)
             s = summarise(m)
-            rows.append({"encoder_bias": bias, "controller": label, **s})
+            rows.append({"scenarios": arm, "controller": label, **s})
             st = s["ise_theta1_settled"]
-            print(f"encoder bias {bias:5s} {label:16s}: settled ISE θ1 p50 {st['p50']:.4g} p95 {st['p95']:.4g} max {st['max']:.4g}; "
+            print(f"{arm:16s} {label:16s}: settled ISE θ1 p50 {st['p50']:.4g} p95 {st['p95']:.4g} max {st['max']:.4g}; "
                   f"diverged {s['diverged']}/{s['n']}", flush=True)
     if args.out:
         write_json(args.out, {"gains": args.gains, "n": args.n, "rows": rows})

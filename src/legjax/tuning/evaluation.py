@@ -71,7 +71,10 @@ def smc_variant(options, path: str):
 
     values = load_gains_file(path, "smc")
     law = "integral" if float(values.get("Ki", 0.0)) != 0.0 else "proportional"
-    smc = dataclasses.replace(options, scheme="smc", order=None, predictor="oracle", delay=None, z0_mode="absolute", force_law=law)
+    # Equal budgets: the run's torque limit (sp saturates by default) and force sensing.
+    saturation = True if options.saturation is None else options.saturation
+    smc = dataclasses.replace(options, scheme="smc", order=None, predictor="oracle", delay=None, z0_mode="absolute", force_law=law,
+                              smith_filter=False, saturation=saturation)  # fmt: skip
     config, params = smc.setup(options.T)
     return config, params._replace(gains=gains_from_dict("smc", values))
 

@@ -186,9 +186,10 @@ def plot_before_after(path, base, tuned, torque_limit: float | None, title: str,
     if zoom_force:
         e = np.where(np.asarray(tuned.regular) & (t >= 10.0), np.asarray(tuned.f_ref) - np.asarray(tuned.f), np.nan)
         if np.any(np.isfinite(e)):
-            span = 3.0 * max(float(np.nanmax(np.abs(e))), 1e-3)
+            span = 2.0 * max(float(np.nanpercentile(np.abs(e), 99)), 1e-3)
             ax.set_ylim(-span, span)
-            ax.text(0.01, 0.95, "scaled to the tuned run's errors after 10 s", transform=ax.transAxes, va="top", fontsize=8)
+            ax.text(0.01, 0.95, "scaled to twice the tuned run's 99th-percentile |e_f| after 10 s; larger values clipped",
+                    transform=ax.transAxes, va="top", fontsize=8)
     ax.set_ylabel(r"$e_f = f_d - f$ (N)")
     ax.legend(loc="upper right")
     ax = axes[3]
@@ -203,7 +204,7 @@ def plot_before_after(path, base, tuned, torque_limit: float | None, title: str,
     ax.set_ylabel(r"commanded $\tau$ (N·m)")
     ax.set_xlabel("t (s)")
     ax.legend(loc="upper right", ncol=2, fontsize=8)
-    fig.suptitle(title)
+    fig.suptitle(title, fontsize=9 if len(title) > 110 else None)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
 
