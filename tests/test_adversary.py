@@ -101,3 +101,19 @@ def test_the_smc_ablation_runs_at_the_sp_runs_budget(tmp_path):
     config, params = smc_variant(TuneOptions.recommended("sp"), str(path))
     assert (config.scheme, config.saturation, config.force_sensor, config.force_law) == ("smc", True, "lowpass", "integral")
     assert config.sensor_errors and config.load_step and float(params.gains.Ki) == 500.0
+
+
+def test_start_from_an_smc_file_sets_the_inner_loop_only(tmp_path):
+    import json
+
+    from legjax.tuning import Tuner
+
+    path = tmp_path / "smc.json"
+    path.write_text(json.dumps({"scheme": "smc", "gains": {"Kp": [12.0, 9.0], "Kf": 4.0, "Delta": 5.0, "Ki": 500.0}}))
+    tuner = Tuner(TuneOptions.recommended("sp", start=str(path)))
+    g = tuner.params.gains
+    assert np.asarray(g.Kp).tolist() == [12.0, 9.0] and float(g.Kf) == 4.0 and float(g.Delta) == 5.0 and float(g.Ki) == 500.0
+    assert float(g.omega_c) == 21.0 and float(g.Tf) == 2.0  # the outer loop keeps Table 2's (N = 2) and the filter's start
+    path.write_text(json.dumps({"scheme": "mpc", "gains": {"k1": 1.0, "k2": 1.0, "k3": 1.0}}))
+    with pytest.raises(ValueError, match="holds 'mpc' gains"):
+        Tuner(TuneOptions.recommended("sp", start=str(path)))

@@ -67,6 +67,8 @@ def _parser() -> ArgumentParser:
     p.add_argument("--baseline-smc", default=None, metavar="GAINS.json",
                    help="tuned smc gains to set beside the result in the scenario evaluation (the ablation 'SMC alone')")
     p.add_argument("--no-adversary", action="store_true", help="skip the gradient search for the worst scenario")
+    p.add_argument("--start", default=None, metavar="GAINS.json",
+                   help="start the search from a gains file: this scheme's, or for ladrc/ladrc4/sp an smc file (the inner loop tuned first)")
     p.add_argument("--order", type=int, default=None, help="LESO order N of ladrc/ladrc4/sp (default 2 for ladrc and sp, 4 for ladrc4)")
     p.add_argument("--aggregate", default="mean", help="loss over the training rollouts: 'mean' or 'cvar:α', the mean of the worst α fraction (default mean)")
     p.add_argument("--starts", type=int, default=None, help="multi-start population size around Table 2 (default 64; 1: Table 2 alone)")
@@ -135,7 +137,7 @@ def _options_from_args(args):
         spread=args.spread, population_steps=args.population_steps, force_sensor=args.force_sensor,
         force_bandwidth=args.force_bandwidth, conditions=not args.no_conditions, scenario=args.scenario,
         knobs=knobs or None, z0_mode=args.z0_mode, force_law=args.force_law, baseline_smc=args.baseline_smc,
-        smith_filter=None if args.smith_filter is None else args.smith_filter == "on",
+        smith_filter=None if args.smith_filter is None else args.smith_filter == "on", start=args.start,
         adversary=False if args.no_adversary else None,
     )  # fmt: skip
     return options

@@ -90,6 +90,7 @@ class TuneOptions:
     smith_filter: bool = False  # Config.smith_filter (sp): the filtered Smith predictor, its tunable Tf
     baseline_smc: str | None = None  # a tuned smc gains file set beside the result in the scenario evaluation
     adversary: bool = True  # search the worst scenario by gradient after tuning (scenario families only)
+    start: str | None = None  # a gains file the search starts from (this scheme's, or smc's for the inner loop of a cascade)
 
     @property
     def family(self):
@@ -362,6 +363,7 @@ class Tuner:
         self.notes: list[str] = []  # what the tuner decided for the user (printed by the command)
         self._bound_sampled_force_loop()
         self._neutral_start()
+        self._start_from_file()
         check_start_inside(self.space, self.params.gains)
         self._optimizers = {}
         self.train_keys = train_batch(options, self.params)
@@ -389,6 +391,41 @@ class Tuner:
             gains = gains._replace(z0=jnp.zeros_like(gains.z0))
             self.notes.append("ẑ(0) is relative to the LESO's first measurement: its offsets start at 0")
         self.params = self.params._replace(gains=gains)
+
+    def _start_from_file(self) -> None:
+        """--start FILE: the search starts from a gains file's values instead of Table 2's: the
+        scheme's own gains, or (for a LADRC scheme) an smc file's K_p, K_f, Δ, K_i, the inner loop
+        tuned first, as a cascade is designed. Values outside the bounds move onto them."""
+        if self.options.start is None:
+            return
+        from legjax.config import gains_from_dict
+        from legjax.io import load_gains_file
+
+        path = self.options.start
+        import json
+
+        try:
+            scheme = json.loads(open(path).read()).get("scheme", self.options.scheme)
+        except (OSError, ValueError, AttributeError):
+            scheme = self.options.scheme
+        gains = self.params.gains
+        if scheme == self.options.scheme:
+            values = gains_from_dict(scheme, load_gains_file(path, scheme), self.config.order)
+            updates = values._asdict()
+        elif scheme == "smc" and hasattr(gains, "smc"):
+            inner = gains_from_dict("smc", load_gains_file(path, "smc"))
+            updates = inner._asdict()
+        else:
+            raise ValueError(f"--start {path!r} holds {scheme!r} gains; scheme {self.options.scheme!r} starts from its own or (LADRC) smc's")
+        if "Ki" in updates and float(updates["Ki"]) == 0.0 and "Ki" in self.space.labels:
+            updates.pop("Ki")  # keep K_i's neutral start: 0 is off its log-space bounds
+        gains = gains._replace(**{k: v for k, v in updates.items() if k in gains._fields})
+        phi = self.space.encode(gains)
+        inside = self.space.project(phi)
+        if not bool(jnp.all(inside == phi)):  # onto the bounds (values inside them are kept exactly)
+            gains = self.space.decode(inside, gains)
+        self.params = self.params._replace(gains=gains)
+        self.notes.append(f"the search starts from {path} ({scheme} gains) instead of Table 2")
 
     def _bound_sampled_force_loop(self) -> None:
         """With a sampled force sensor the force loop is the recurrence m⁺ = a·m + (1 − a)·f,
