@@ -12,19 +12,30 @@ tune() {  # tune OUT ARGS...: one run, its printed tables kept as OUT/heldout.tx
   rm -f "$out"/checkpoint-*.json
 }
 
-# Each scheme with the command line's defaults (docs/tuning.md, Defaults); sp is the main job.
-for scheme in smc ladrc sp; do
+# The main job since issue 24: sp in the realistic scenario family, and tuned smc alone in the same
+# family at the same torque limit and force sensing (its ablation; docs/tuning.md, "The realistic world").
+tune sp_realistic --scheme sp
+tune smc_realistic --scheme smc --scenario realistic --force-sensor lowpass --force-law integral --saturation 200 \
+  --batch 8 --weights 1,1,1,1 --steps 50 --short-steps 35 --patience 8 --test 256 --no-adversary
+python tuning/feedback_ablation.py experiments/tuning/sp_realistic/gains.json --smc experiments/tuning/smc_realistic/gains.json \
+  --out experiments/tuning/sp_realistic/feedback_ablation.json
+
+# The paper's scenario (the defaults before issue 24; sp's spelled out, since its defaults changed).
+PAPER_SP=(--scenario paper --mismatch 0.2 --z0-mode absolute --force-law proportional --smith-filter off --weights 1,1,1
+          --test 16 --steps 80 --short-steps 40 --patience 15)
+for scheme in smc ladrc; do
   tune "$scheme" --scheme "$scheme"
 done
+tune sp --scheme sp "${PAPER_SP[@]}"
 # The main job's gains under ±20 % plant mismatch with the model predictor, 64 draws, with plots.
 python -m legjax.mc --scheme sp --gains experiments/tuning/sp/gains.json --predictor model --force-sensor lowpass \
   --mismatch 0.2 --n 64 --out experiments/tuning/sp/mismatch --force --quiet
 # The risk-averse aggregate: CVaR over the worst quarter of the training rollouts instead of the mean.
-tune sp_cvar --scheme sp --aggregate cvar:0.25
+tune sp_cvar --scheme sp "${PAPER_SP[@]}" --aggregate cvar:0.25
 # K_f under both force sensors: the same job trained with the paper's ideal (algebraic) sensing.
-tune sp_ideal_force --scheme sp --force-sensor ideal
+tune sp_ideal_force --scheme sp "${PAPER_SP[@]}" --force-sensor ideal
 # The paper's structure (N = 4, the predictor outputs S'(θ̂1): k_pv left at 0) with the same search.
-tune sp_paper_structure --scheme sp --order 4 --tune omega_o,omega_c,b0,Kp,Kf,Delta,k_ff,z0
+tune sp_paper_structure --scheme sp "${PAPER_SP[@]}" --order 4 --tune omega_o,omega_c,b0,Kp,Kf,Delta,k_ff,z0
 # The receding-horizon MPC (not in the paper), the fair MPC baseline of claim C1.
 tune rhmpc --scheme rhmpc
 # The paper's claim on tuned gains: LADRC-SMC (N = 4, sensor) with the 2 s delay and no predictor.

@@ -470,7 +470,7 @@ def _finish(tuner, state, out: Path, elapsed: float, say: _Say) -> int:
     say(f"legjax.tune: evaluating {baseline} and tuned gains on {options.test} held-out {what}")
     results = held_out(tuner, tuned)
     rows = table_rows(results)
-    print(format_table(rows, options.test))
+    print(format_table(rows, options.test, "scenarios" if options.scenario_varies else "seeds"))
     write_csv(out / "heldout.csv", rows)
     condition_rows = None
     evaluation = None

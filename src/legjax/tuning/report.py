@@ -144,8 +144,8 @@ def table_rows(results: dict) -> list[dict]:
     return rows
 
 
-def format_table(rows: list[dict], n_seeds: int) -> str:
-    lines = [f"held-out evaluation over {n_seeds} seeds (mean over the seeds that did not diverge; 'diverged' counts them; "
+def format_table(rows: list[dict], n_seeds: int, what: str = "seeds") -> str:
+    lines = [f"held-out evaluation over {n_seeds} {what} (mean over the {what} that did not diverge; 'diverged' counts them; "
              "baseline: the starting gains)",
              f"{'metric':<20}{'baseline':>14}{'tuned':>14}{'ratio':>10}"]  # fmt: skip
     for r in rows:
