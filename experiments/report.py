@@ -9,6 +9,7 @@ study draws the same disturbance (fold_in(PRNGKey(seed), i)). A run that diverge
 """
 
 import dataclasses
+import json
 import os
 from pathlib import Path
 
@@ -537,6 +538,50 @@ def _tuned_section(mc: dict) -> list[str]:
     return out
 
 
+ABLATION = Path(__file__).resolve().parent / "tuning" / "sp_realistic" / "feedback_ablation.json"
+
+
+def _architecture_section() -> list[str]:
+    """What the feedback ablation (tuning/feedback_ablation.py) says about the paper's architecture:
+    the delayed outer loop on and cut, and the inner SMC alone, in MODEL.md §9's realistic scenarios."""
+    if not ABLATION.is_file():
+        return ["(No feedback ablation committed: `python tuning/feedback_ablation.py ...`, docs/tuning.md.)"]
+    data = json.loads(ABLATION.read_text())
+    rows = {(r["scenarios"], r["controller"]): r for r in data["rows"]}
+    arms = list(dict.fromkeys(r["scenarios"] for r in data["rows"]))
+    controllers = list(dict.fromkeys(r["controller"] for r in data["rows"]))
+    out = ["| held-out scenarios | " + " | ".join(controllers) + " |", "|---|" + "---|" * len(controllers)]
+    for arm in arms:
+        cells = []
+        for c in controllers:
+            r = rows[(arm, c)]
+            st = r["ise_theta1_settled"]
+            cells.append(f"{g(st['p50'])} [{g(st['p95'])}], {r['diverged']}/{r['n']} diverged")
+        out.append(f"| {arm} | " + " | ".join(cells) + " |")
+    on, cut = rows[("as drawn", "sp, feedback on")], rows[("as drawn", "sp, feedback cut")]
+    on0, cut0 = rows[("load 0", "sp, feedback on")], rows[("load 0", "sp, feedback cut")]
+    smc = rows.get(("as drawn", "smc alone"))
+    ratio = cut["ise_theta1_settled"]["p50"] / on["ise_theta1_settled"]["p50"]
+    ratio0 = cut0["ise_theta1_settled"]["p50"] / on0["ise_theta1_settled"]["p50"]
+    text = [
+        "",
+        f"Settled ISE θ1 (t ≥ 10 s, rad²·s), median [95th percentile] over {data['n']} held-out realistic scenarios, for the "
+        f"tuned sp of `{data['gains']}` with its delayed outer feedback on and cut (the LESO sees the predictor's ŷ alone), "
+        "and tuned smc alone; each row fixes the named knobs at 0. Made by `python tuning/feedback_ablation.py` (docs/tuning.md).",
+        "",
+        f"- With the load steps the delayed feedback pays: cut, the median is {ratio:.2f}× worse; without them {ratio0:.2f}×. "
+        "What the slow, delayed outer loop is for in this architecture is the load step, which the inner SMC (no integral action on "
+        "θ1) rejects only in proportion to its stiffness; the encoder bias (≤ 0.02 rad) is too small to matter in ISE.",
+    ]
+    if smc is not None:
+        text.append(f"- The inner SMC alone, which sees the undelayed (biased) joint state and the reference's derivatives, reaches "
+                    f"{g(smc['ise_theta1_settled']['p50'])}, below the tuned sp's {g(on['ise_theta1_settled']['p50'])}: as tuned, the LADRC's "
+                    "command, which becomes the SMC's position reference, costs more than the outer loop's load correction wins. "
+                    "The paper's claim that the SP is what makes the delayed loop usable holds against the cut loop, not against the "
+                    "inner loop without an outer one.")
+    return out + text
+
+
 def bottom_line(v: dict, s: dict, mc: dict, meta: dict) -> list[str]:
     """About five lines, every number computed."""
     smc_gains = _table2()[0]
@@ -670,6 +715,10 @@ def render(single: dict, studies: dict, meta: dict) -> str:
         f"### Tuned gains against Table 2 (uniform disturbance, {n} seeds)",
         "",
         *_tuned_section(studies),
+        "",
+        "### The delayed outer loop in realistic scenarios (MODEL.md §9): what the ablation says",
+        "",
+        *_architecture_section(),
         "",
         "## Regenerate",
         "",
