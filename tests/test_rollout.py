@@ -140,6 +140,9 @@ def test_gradients_are_finite_across_the_singularity(scheme):
         if name == "Ki" and config.force_law != "integral":  # the integral force gain: unused by Eq. (19)'s law
             assert float(leaf) == 0.0
             continue
+        if name == "Tf" and not config.smith_filter:  # the Smith filter's time constant: no filter, no influence
+            assert float(leaf) == 0.0
+            continue
         assert np.any(np.asarray(leaf) != 0.0), name
 
 
