@@ -183,10 +183,13 @@ def test_new_gain_values_do_not_recompile():
         traces.append(None)
         return _loss(config, params._replace(gains=gains), jax.random.PRNGKey(0))[0]
 
+    # In a jit of one's own, jnp.asarray(11.0) is weakly typed and the defaults are not, which is a
+    # second trace; new values of the leaves' own type are not.
+    values = params.gains._replace(omega_o=jnp.full_like(params.gains.omega_o, 11.0), Kf=jnp.full_like(params.gains.Kf, 90.0))
     loss(params.gains)
-    loss(other.gains)
+    loss(values)
     assert len(traces) == 1
-    assert float(loss(other.gains)) != float(loss(params.gains))
+    assert float(loss(values)) != float(loss(params.gains))
     assert not bool(a.diverged)
 
 
@@ -280,3 +283,21 @@ def test_feedforward_gain_spans_setpoint_and_feedforward_modes():
     h = 1e-5
     fd = (float(ise(jnp.asarray(0.5 + h))) - float(ise(jnp.asarray(0.5 - h)))) / (2 * h)
     assert g != 0.0 and abs(g - fd) <= 1e-5 * abs(fd)
+
+
+def test_table2_and_tuned_leaves_are_one_program():
+    """Default leaves are strongly typed like the tuner's decoded gains (jnp.asarray(2.0) alone is
+    weakly typed, and jit compiles once per weak-type pattern): the first tuned evaluation
+    reuses Table 2's program."""
+    from legjax.metrics import _rollout_metrics
+    from legjax.tuning import make_space
+
+    config, params = legjax.configure("smc", T=0.25)
+    assert not any(leaf.weak_type for leaf in jax.tree_util.tree_leaves(params))
+    legjax.rollout_metrics(config, params)
+    size = _rollout_metrics._cache_size()
+    space = make_space("smc")
+    tuned = space.decode(space.encode(params.gains) + 0.1, params.gains)
+    legjax.rollout_metrics(config, params._replace(gains=tuned))
+    legjax.rollout_metrics(config, params._replace(gains=params.gains._replace(Kf=90.0)))  # a Python float too
+    assert _rollout_metrics._cache_size() == size

@@ -253,6 +253,9 @@ BAD = [
     (["--scheme", "smc", "--order", "3"], "order=3 applies only to the LADRC schemes"),
     (["--scheme", "smc", "--delay-mismatch", "0.1"], "only ladrc, ladrc4 and sp have a sensor delay"),
     (["--scheme", "rhmpc", "--mode", "forward"], "mode='forward' cannot differentiate rhmpc's QPs"),
+    (["--scheme", "sp", "--inner-first", "on", "--start", "gains.json"], "--inner-first on tunes the start itself; give it or --start, not both"),
+    (["--scheme", "smc", "--inner-first", "on"], "inner_first tunes a cascade's inner loop; scheme 'smc' is not one of"),
+    (["--scheme", "mpc", "--reference-feedforward", "on"], "reference_feedforward applies only to the LADRC schemes"),
     (["--scheme", "rhmpc", "--tune", "Kf"], "unknown tunable(s) ['Kf'] for scheme 'rhmpc'"),
     (["--scheme", "smc", "--force-sensor", "delay", "--bound", "Kf=0.01:200", "--starts", "1", "--T", "0.5", "--short-T", "0.5",
       "--short-steps", "0", "--batch", "2"], "diverge on every one of the 2 training rollouts"),
@@ -402,3 +405,17 @@ def test_chunked_metrics_are_the_whole_batchs():
         np.testing.assert_allclose(np.asarray(chunked[name]), np.asarray(whole[name]), rtol=1e-9, err_msg=name)
     # The padding is dropped, not averaged in: the last rollout's own value, not its copy's neighbour's.
     assert float(chunked["ise_theta1"][4]) != float(chunked["ise_theta1"][3])
+
+
+def test_the_inner_stage_tunes_smc_on_the_cascades_scenarios_and_loss():
+    """--inner-first's first stage: smc alone on the same family, training batch, loss, force sensing
+    and force law, the torque limit on, and none of the cascade's own options."""
+    sp = TuneOptions.recommended("sp", bounds=(("Kf", 0.5, 8.0), ("omega_o", 1.0, 50.0)))
+    assert sp.inner_first and sp.reference_feedforward
+    inner = sp.inner_options()
+    inner.check()
+    same = ("scenario", "knobs", "seed", "batch", "weights", "force_sensor", "force_law", "steps", "short_steps", "patience", "starts", "T")
+    assert all(getattr(inner, name) == getattr(sp, name) for name in same)
+    assert (inner.scheme, inner.saturation, inner.start, inner.inner_first, inner.adversary) == ("smc", True, None, False, False)
+    assert inner.bounds == (("Kf", 0.5, 8.0),)  # the SMC's bounds only
+    assert Tuner(inner).space.labels == ["Kp1", "Kp2", "Kf", "Delta", "Ki"]

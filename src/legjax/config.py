@@ -273,21 +273,34 @@ def table2_order(scheme: str) -> int | None:
     return 2 if scheme == "ladrc" else 4
 
 
+def strongly_typed(tree):
+    """`tree` with every leaf a strongly typed array of its own dtype.
+
+    jnp.asarray(2.0) is *weakly* typed, while gains decoded by the tuner or read from a file are
+    not, and jit keys its cache on weak types: the same program would compile once for Table 2's
+    leaves and again for the tuned ones (measured: every metrics program of the main job twice)."""
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype), tree)
+
+
 def table2_gains(scheme: str, order: int | None = None):
     """The paper's hand-tuned gains (Table 2) for a scheme; rhmpc, not in the paper, has hand-set weights.
     order: the LESO order N of a LADRC scheme (default Table 2's); the other schemes ignore it."""
     _one_of("scheme", scheme, SCHEMES)
     if scheme == "rhmpc":
-        return default_rhmpc()
+        return strongly_typed(default_rhmpc())
     if scheme == "mpc":
-        return table2_mpc()
+        return strongly_typed(table2_mpc())
     if scheme == "smc":
-        return table2_smc()
-    return table2_ladrc_smc(order if order is not None else table2_order(scheme))
+        return strongly_typed(table2_smc())
+    return strongly_typed(table2_ladrc_smc(order if order is not None else table2_order(scheme)))
 
 
 def default_params(config: Config) -> Params:
-    """Table 2 gains and the MODEL.md defaults for `config`'s scheme."""
+    """Table 2 gains and the MODEL.md defaults for `config`'s scheme (every leaf strongly typed)."""
+    return strongly_typed(_default_params(config))
+
+
+def _default_params(config: Config) -> Params:
     delay = jnp.asarray(2.0 if config.scheme in _DELAY_SCHEMES else 0.0)
     return Params(
         gains=table2_gains(config.scheme, config.order),
@@ -317,8 +330,8 @@ _NONNEGATIVE_GAINS = ("Ki", "Tf")
 _POSITIVE_GAINS = ("Kp", "Kf", "Delta", "omega_o", "omega_c", "b0", "k1", "k2", "k3", "q_theta", "q_dtheta", "q_f", "r_dtau")
 # Gains a gains file may leave out, with the value that reproduces files written before they
 # existed: k_ff = 0 is the paper's set-point mode, k_pv = 0 the paper's Smith predictor (Eq. 30).
-# K_i = 0 is the paper's proportional force law (Eq. 19).
-_OPTIONAL_GAINS = {scheme: {"k_ff": 0.0, "k_pv": 0.0, "Ki": 0.0, "Tf": 0.0} for scheme in ("ladrc", "ladrc4", "sp")}
+# K_i = 0 is the paper's proportional force law (Eq. 19), k_rf = 0 the LADRC law of Eq. (27).
+_OPTIONAL_GAINS = {scheme: {"k_ff": 0.0, "k_pv": 0.0, "Ki": 0.0, "Tf": 0.0, "k_rf": 0.0} for scheme in ("ladrc", "ladrc4", "sp")}
 _OPTIONAL_GAINS["smc"] = {"Ki": 0.0}
 
 
@@ -433,6 +446,8 @@ def _check_gains(scheme: str, gains, order: int | None):
             raise ValueError(f"gain {name}={array.tolist()!r} must be ≥ 0 (0: the paper's proportional force law)")
         if array is not None and name == "k_ff" and not 0.0 <= float(array) <= 1.0:
             raise ValueError(f"gain k_ff={float(array)!r} must be in [0, 1] (0: set-point mode, 1: full feedforward)")
+        if array is not None and name == "k_rf" and not 0.0 <= float(array) <= 1.0:
+            raise ValueError(f"gain k_rf={float(array)!r} must be in [0, 1] (0: Eq. 27's set-point law, 1: the reference's derivatives fed forward)")
         if array is not None and name == "k_pv" and not 0.0 <= float(array) <= 1.0:
             raise ValueError(f"gain k_pv={float(array)!r} must be in [0, 1] (0: the predictor outputs S'(θ̂1), 1: θ̂1)")
         if array is not None and name == "k_pv" and scheme != "sp" and float(array) != 0.0:

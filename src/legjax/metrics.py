@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 
 from legjax._fusion import materialize
-from legjax.config import Config, Params, validate
+from legjax.config import Config, Params, strongly_typed, validate
 from legjax.plant import knee_angle
 from legjax.rollout import Trajectory, _check_environment, batched_like, check_checkpoint, closed_loop, regular_weight, segmented_scan
 
@@ -252,7 +252,7 @@ def rollout_metrics(
     _check_environment()
     if key is None:
         key = jax.random.PRNGKey(0)
-    return _rollout_metrics(config, params, key, None if t_settle is None else float(t_settle), checkpoint, band_stride)
+    return _rollout_metrics(config, strongly_typed(params), key, None if t_settle is None else float(t_settle), checkpoint, band_stride)
 
 
 def metrics_to_json(metrics: dict) -> dict:

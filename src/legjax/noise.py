@@ -29,12 +29,17 @@ class NoiseParams(NamedTuple):
 
 
 def no_noise() -> NoiseParams:
-    return NoiseParams(*(jnp.asarray(0.0) for _ in CHANNELS))
+    return NoiseParams(*(_float(0.0) for _ in CHANNELS))
 
 
 def realistic_noise() -> NoiseParams:
     """MODEL.md §9: σ = 1e−4 rad, 1e−2 rad/s, 1e−3 rad, 0.2 N."""
-    return NoiseParams(jnp.asarray(1e-4), jnp.asarray(1e-2), jnp.asarray(1e-3), jnp.asarray(0.2))
+    return NoiseParams(_float(1e-4), _float(1e-2), _float(1e-3), _float(0.2))
+
+
+def _float(value: float) -> jax.Array:
+    """A strongly typed scalar of the default float type (config.strongly_typed says why)."""
+    return jnp.asarray(value, dtype=jnp.result_type(float))
 
 
 def draw_unit_noise(key: jax.Array, n_samples: int, dtype) -> jax.Array:

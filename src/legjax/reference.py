@@ -46,3 +46,12 @@ def reference(params: ReferenceParams, t: jax.Array) -> Reference:
         theta=jnp.stack([theta1, knee_angle(theta1)]),
         f=params.force_amplitude * c,
     )
+
+
+def theta1_derivatives(params: ReferenceParams, ref: Reference, n: int) -> tuple:
+    """θ1d's time derivatives of orders 1 … n, from `ref` (the references at the same t) by the
+    sinusoid's recurrence θ1d^(i+2) = −ω² θ1d^(i)."""
+    out = [ref.dtheta1, ref.ddtheta1][:n]
+    for i in range(2, n):
+        out.append(-(params.omega**2) * out[i - 2])
+    return tuple(out)

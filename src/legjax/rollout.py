@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 
 from legjax import delay as delay_line
-from legjax.config import LADRC_SCHEMES, Config, Params, validate
+from legjax.config import LADRC_SCHEMES, Config, Params, strongly_typed, validate
 from legjax.controllers.ladrc import controller_gains, ladrc_control, leso_discrete, leso_update
 from legjax.controllers.mpc import mpc_torque
 from legjax.controllers.rhmpc import cold_start, plan_of, rhmpc_command
@@ -45,7 +45,7 @@ from legjax.disturbance import disturbance, draw
 from legjax.force_loop import sampled_force_loop, solve_force_loop
 from legjax.noise import draw_unit_noise
 from legjax.plant import joint_state, reduced_terms, rk4_step
-from legjax.reference import reference
+from legjax.reference import reference, theta1_derivatives
 from legjax.sensor import sensor_at_rest, sensor_discrete
 from legjax.trig import sincos
 
@@ -248,9 +248,16 @@ def _initial_state(config: Config, params: Params, pre: _Precomputed, noise0=Non
         z0 = (first_measurement + z0[0],) + tuple(z0[1:])
     updates["z"] = z0
     if n_control:
-        u0 = ladrc_control(params.gains.ladrc, pre.beta_c, z0, reference(params.reference, jnp.zeros_like(x0[0])).theta1)
+        ref0 = reference(params.reference, jnp.zeros_like(x0[0]))
+        u0 = ladrc_control(params.gains.ladrc, pre.beta_c, z0, ref0.theta1, _reference_feedforward(config, params, ref0))
         updates["control_buffer"] = delay_line.delay_init(n_control, u0)
     return state._replace(**updates)
+
+
+def _reference_feedforward(config: Config, params: Params, ref) -> tuple:
+    """k_rf·(θ1d', …, θ1d^(N)) for the LADRC's tracking form (controllers.ladrc.ladrc_control)."""
+    k_rf = params.gains.k_rf
+    return tuple(k_rf * r for r in theta1_derivatives(params.reference, ref, config.order))
 
 
 def _outer_loop(config: Config, params: Params, pre: _Precomputed, state: LoopState, k: jax.Array, ref, noise=None):
@@ -291,7 +298,7 @@ def _outer_loop(config: Config, params: Params, pre: _Precomputed, state: LoopSt
             measurement = y_hat + c_f
         else:
             measurement = smith_measurement(y, y_hat, y_hat_delayed)
-    u_cmd = ladrc_control(params.gains.ladrc, pre.beta_c, state.z, ref.theta1)
+    u_cmd = ladrc_control(params.gains.ladrc, pre.beta_c, state.z, ref.theta1, _reference_feedforward(config, params, ref))
     u = u_cmd
     if state.control_buffer.shape[0]:
         u, nxt["control_buffer"] = delay_line.delay_step(state.control_buffer, k, u_cmd, params.control_delay, dt)
@@ -561,4 +568,5 @@ def rollout(config: Config, params: Params, key: jax.Array | None = None, *, che
     _check_environment()
     if key is None:
         key = jax.random.PRNGKey(0)
-    return _rollout(config, params, key, checkpoint)
+    # jnp.asarray(11.0) and a tuned or file-read gain are one program, not two (config.strongly_typed)
+    return _rollout(config, strongly_typed(params), key, checkpoint)

@@ -7,7 +7,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from legjax.config import _DELAY_SCHEMES, LADRC_SCHEMES, Config, Params, default_params, gains_from_dict
+from legjax.config import _DELAY_SCHEMES, LADRC_SCHEMES, Config, Params, default_params, gains_from_dict, strongly_typed
 from legjax.io import load_gains_file, load_gains_structure
 from legjax.metrics import compute_metrics, metrics_to_json
 from legjax.rollout import Trajectory, rollout
@@ -141,7 +141,7 @@ def configure(
         params = params._replace(force_bandwidth=jnp.asarray(float(force_bandwidth)))
     if gains is not None:
         params = params._replace(gains=gains_from_dict(scheme, gains, config.order))
-    return config, params
+    return config, strongly_typed(params)  # one compiled program for these leaves and the tuner's (config.strongly_typed)
 
 
 def run(scheme: str, *, seed: int = 0, t_settle: float | None = None, scenario=None, knobs: dict | None = None, **kwargs) -> Run:

@@ -31,7 +31,8 @@ from legjax._cli import (
 
 PROG = "python -m legjax.tune"
 OWN_FILES = ("run.json", "history.csv", "gains.json", "heldout.csv", "heldout_conditions.csv", "heldout_scenarios.csv", "before_after.png", "loss.png",
-             "profile.json")  # fmt: skip
+             "profile.json", "smc/gains.json", "smc/history.csv")  # fmt: skip
+INNER_DIR = "smc"  # --inner-first: the cascade's inner loop, tuned first (its gains.json and history.csv)
 _PROFILE = None  # the run's legjax.profiling.RunProfile under --profile
 
 
@@ -78,6 +79,11 @@ def _parser() -> ArgumentParser:
     p.add_argument("--no-adversary", action="store_true", help="skip the gradient search for the worst scenario")
     p.add_argument("--start", default=None, metavar="GAINS.json",
                    help="start the search from a gains file: this scheme's, or for ladrc/ladrc4/sp an smc file (the inner loop tuned first)")
+    p.add_argument("--reference-feedforward", default=None, choices=("on", "off"),
+                   help="tune the LADRC's reference feedforward k_rf, its control law's tracking form (ladrc, ladrc4, sp; default off)")
+    p.add_argument("--inner-first", default=None, choices=("on", "off"),
+                   help="a cascade (ladrc, ladrc4, sp): tune its SMC inner loop alone first, on the same scenarios and loss, and start "
+                        "from it; it is also the evaluation's 'tuned smc alone' (default on for sp; off with --start)")
     p.add_argument("--order", type=int, default=None, help="LESO order N of ladrc/ladrc4/sp (default 2 for ladrc and sp, 4 for ladrc4)")
     p.add_argument("--aggregate", default="mean", help="loss over the training rollouts: 'mean' or 'cvar:α', the mean of the worst α fraction (default mean)")
     p.add_argument("--starts", type=int, default=None, help="multi-start population size around Table 2 (default 64; 1: Table 2 alone)")
@@ -150,9 +156,21 @@ def _options_from_args(args):
         force_bandwidth=args.force_bandwidth, conditions=not args.no_conditions, scenario=args.scenario,
         knobs=knobs or None, z0_mode=args.z0_mode, force_law=args.force_law, baseline_smc=args.baseline_smc,
         smith_filter=None if args.smith_filter is None else args.smith_filter == "on", start=args.start,
+        reference_feedforward=None if args.reference_feedforward is None else args.reference_feedforward == "on",
+        inner_first=_inner_first(args),
         adversary=False if args.no_adversary else None,
     )  # fmt: skip
     return options
+
+
+def _inner_first(args) -> bool | None:
+    """--inner-first (None: the scheme's default); --start is a start of the user's own, which the
+    inner loop tuned first would replace."""
+    if args.start is not None:
+        if args.inner_first == "on":
+            raise ValueError("--inner-first on tunes the start itself; give it or --start, not both")
+        return False
+    return None if args.inner_first is None else args.inner_first == "on"
 
 
 def _options_to_json(options) -> dict:
@@ -277,6 +295,8 @@ def _main(argv: list[str] | None) -> int:
             if multi is None or multi.process_id == 0:  # in a multi-process run, process 0 owns --out
                 check_out_dir(out, args.force)
             run_id = uuid.uuid4().hex
+            if multi is not None and options.inner_first and options.start is None:
+                raise ValueError("--inner-first runs on one process: tune smc first and pass its gains with --start, or give --inner-first off")
         start_jax(cache=not args.no_cache)
         _start_profile(args.profile)
         from legjax.tuning import Tuner
@@ -404,6 +424,9 @@ def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, say: _Say,
             for path in checkpoint.checkpoints(out) + [out / name for name in OWN_FILES]:
                 path.unlink(missing_ok=True)
         command = " ".join(["python -m legjax.tune"] + [shlex.quote(a) for a in argv])
+        if options.inner_first and options.start is None:
+            tuner = _inner_stage(tuner, out, say)
+            options = tuner.options
         write_json(out / "run.json", {"format": RUN_FORMAT, "run_id": run_id, "command": command, "options": _options_to_json(options)})
         _searches_population(tuner, True)
         try:
@@ -443,6 +466,45 @@ def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, say: _Say,
     if state.stopped_early:
         say(f"legjax.tune: stopped early at step {state.step}: no improvement for {options.patience} steps")
     return _finish(tuner, state, out, time.perf_counter() - started, say)
+
+
+def _inner_stage(tuner, out: Path, say: _Say):
+    """--inner-first: tune the cascade's SMC inner loop alone on the same scenarios and loss
+    (TuneOptions.inner_options), write it to out/smc/, and return the cascade's Tuner starting from
+    it, with it as the evaluation's "tuned smc alone" (unless --baseline-smc names another)."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from legjax.config import gains_to_dict
+    from legjax.io import write_csv, write_json
+    from legjax.tuning import Tuner
+
+    options = tuner.options
+    inner = Tuner(options.inner_options())
+    say(f"legjax.tune: the cascade's inner loop first: smc alone, tuning {', '.join(inner.space.labels)} on the same "
+        f"{options.batch} training scenarios and loss")  # fmt: skip
+    for note in inner.notes:
+        say(f"legjax.tune: inner loop: {note}")
+    with _phase("inner loop (smc) first"):
+        state, opt_state = inner.initial(say)
+        progress = _Progress(inner.options.steps, say.quiet)
+        while not inner.done(state):
+            state, opt_state, row = inner.step(state, opt_state)
+            progress.update(row, {k: row[f"gain_{k}"] for k in inner.space.labels})
+        progress.close()
+    gains = inner.space.decode(jnp.asarray(state.best_phi), inner.params.gains)
+    directory = out / INNER_DIR
+    directory.mkdir(exist_ok=True)
+    path = directory / "gains.json"
+    write_csv(directory / "history.csv", state.history)
+    write_json(path, {"scheme": "smc", "gains": gains_to_dict(gains), "structure": {"force_law": inner.config.force_law},
+                      "loss": state.best_loss, "steps_run": state.step, "options": _options_to_json(inner.options),
+                      "note": f"the inner loop of the {options.scheme} run in {out}, tuned first (--inner-first)"})  # fmt: skip
+    say(f"legjax.tune: inner loop tuned in {state.step} steps (loss {state.best_loss:.4g}): "
+        + " ".join(f"{k}={v:.4g}" for k, v in inner.space.describe(state.best_phi).items()) + f"; {path}")
+    cascade = dataclasses.replace(options, start=str(path), baseline_smc=options.baseline_smc or str(path))
+    return Tuner(cascade)
 
 
 def _scenario_evaluation(tuner, tuned, out: Path, say) -> dict:

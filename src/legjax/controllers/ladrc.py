@@ -32,6 +32,10 @@ class LADRCSMCGains(NamedTuple):
     k_ff = 0 is the paper's set-point mode (Table 2), k_ff = 1 full feedforward
     (docs/model.md).
 
+    k_rf ∈ [0, 1], legjax's addition: the LADRC's control law in its tracking form, with the
+    reference's derivatives θ1d^(i) fed forward (`ladrc_control`). k_rf = 0 is Eq. (27), whose
+    reference path is the lowpass ω_c^N/(s + ω_c)^N; k_rf = 1 tracks θ1d without that lag.
+
     k_pv ∈ [0, 1], legjax's addition for the Smith predictor (`sp` only; 0 elsewhere): the
     predictor's undelayed output is ŷ = S'(θ̂1) + k_pv·(θ̂1 − S'(θ̂1)). k_pv = 0 is Eq. (30), which
     feeds the LESO the *sensed* angle and so makes the sensor's phase lag part of what the loop
@@ -48,9 +52,10 @@ class LADRCSMCGains(NamedTuple):
     k_pv: jax.Array = 0.0
     Ki: jax.Array = 0.0  # the SMC's integral force gain (1/s; legjax.controllers.smc); 0: Eq. (19)
     Tf: jax.Array = 0.0  # the filtered Smith predictor's time constant (s; Config.smith_filter); 0: no filter
+    k_rf: jax.Array = 0.0  # the LADRC's reference feedforward (ladrc_control); 0: Eq. (27)
 
     @property
-    def ladrc(self) -> LADRCGains:
+    def ladrc(self) -> LADRCGains:  # k_rf goes to ladrc_control on its own
         return LADRCGains(self.omega_o, self.omega_c, self.b0, self.z0)
 
     @property
@@ -67,7 +72,7 @@ def table2_ladrc_smc(order: int) -> LADRCSMCGains:
     else:
         omega_o, omega_c, b0, z0 = 5.0, 10.0, 100.0, [0.0] * (order + 1)
     a = jnp.asarray
-    return LADRCSMCGains(a(omega_o), a(omega_c), a(b0), a(z0), a([5.0, 2.0]), a(140.0), a(0.3), a(0.0), a(0.0), a(0.0), a(0.0))
+    return LADRCSMCGains(a(omega_o), a(omega_c), a(b0), a(z0), a([5.0, 2.0]), a(140.0), a(0.3), a(0.0), a(0.0), a(0.0), a(0.0), a(0.0))
 
 
 def observer_gains(omega_o: jax.Array, order: int) -> jax.Array:
@@ -114,9 +119,17 @@ def leso_update(leso: DiscreteLESO, z, u: jax.Array, y: jax.Array) -> tuple:
     return tuple(_row_dot(leso.phi[i], z, n) + leso.gamma_u[i] * u + leso.gamma_y[i] * y for i in range(n))
 
 
-def ladrc_control(gains: LADRCGains, beta_c, z, r: jax.Array) -> jax.Array:
-    """Eq. (27): u = −(1/b0)(β_c(1)(ẑ1 − r) + Σ_{i≥2} β_c(i) ẑ_i), r the reference θ1d (rad)."""
+def ladrc_control(gains: LADRCGains, beta_c, z, r: jax.Array, feedforward=()) -> jax.Array:
+    """Eq. (27): u = −(1/b0)(β_c(1)(ẑ1 − r) + Σ_{i≥2} β_c(i) ẑ_i), r the reference θ1d (rad).
+
+    feedforward: (), or the N weighted reference derivatives k_rf·(r', …, r^(N)). With them the law
+    is the tracking form u = −(1/b0)(Σ_{i≤N} β_c(i)(ẑ_i − k_rf r^(i−1)) + ẑ_{N+1} − k_rf r^(N)): on
+    the LESO's model z^(N) = Γ + b0 u with Γ estimated, the error e = z − r then obeys
+    (s + ω_c)^N e = 0 when k_rf = 1, where Eq. (27) makes z follow r through ω_c^N/(s + ω_c)^N.
+    """
     n = len(z)
+    if feedforward:
+        z = (z[0],) + tuple(zi - ri for zi, ri in zip(z[1:], feedforward))
     rest = beta_c[1] * z[1]
     for i in range(2, n):
         rest = rest + beta_c[i] * z[i]

@@ -88,6 +88,8 @@ class TuneOptions:
     z0_mode: str = "absolute"  # Config.z0_mode (LADRC schemes): 'relative' starts the LESO at its first measurement
     force_law: str = "proportional"  # Config.force_law: 'integral' adds the tunable K_i
     smith_filter: bool = False  # Config.smith_filter (sp): the filtered Smith predictor, its tunable Tf
+    reference_feedforward: bool = False  # tune the LADRC's reference feedforward k_rf (controllers.ladrc.ladrc_control)
+    inner_first: bool = False  # a cascade (LADRC schemes): tune its SMC inner loop alone first, then start from it (inner_options)
     baseline_smc: str | None = None  # a tuned smc gains file set beside the result in the scenario evaluation
     adversary: bool = True  # search the worst scenario by gradient after tuning (scenario families only)
     start: str | None = None  # a gains file the search starts from (this scheme's, or smc's for the inner loop of a cascade)
@@ -162,6 +164,10 @@ class TuneOptions:
             if self.scheme not in LADRC_SCHEMES:
                 raise ValueError(f"order={self.order!r} applies only to the LADRC schemes {list(LADRC_SCHEMES)}")
             positive_int("order", self.order, 8)
+        if self.inner_first and self.scheme not in LADRC_SCHEMES:
+            raise ValueError(f"inner_first tunes a cascade's inner loop; scheme {self.scheme!r} is not one of {list(LADRC_SCHEMES)}")
+        if self.reference_feedforward and self.scheme not in LADRC_SCHEMES:
+            raise ValueError(f"reference_feedforward applies only to the LADRC schemes {list(LADRC_SCHEMES)}, not {self.scheme!r}")
         Aggregate.parse(self.aggregate)
         positive_int("starts", self.starts, 4096)
         positive_int("keep", self.keep, 4096)  # at most `starts` are refined
@@ -186,6 +192,18 @@ class TuneOptions:
         `overrides` (None values count as not given)."""
         values = {**RECOMMENDED.get(scheme, {}), **{k: v for k, v in overrides.items() if v is not None}}
         return cls(scheme, **values)
+
+    def inner_options(self) -> "TuneOptions":
+        """The options of a cascade's first stage (`inner_first`): smc alone, tuned on this run's
+        scenarios, training batch, loss, force sensing and force law, with the torque limit
+        on (an equal budget), its steps and population this run's; no held-out study of its own."""
+        saturation = True if self.saturation is None else self.saturation
+        return dataclasses.replace(
+            self, scheme="smc", tune=None, bounds=tuple(b for b in self.bounds if b[0] in ("Kp", "Kp1", "Kp2", "Kf", "Delta", "Ki")),
+            order=None, predictor="oracle", delay=None, delay_mismatch=0.0, saturation=saturation, z0_mode="absolute",
+            smith_filter=False, reference_feedforward=False, inner_first=False, start=None, baseline_smc=None,
+            adversary=False, conditions=False,
+        )  # fmt: skip
 
     @property
     def train_seeds(self) -> list[int]:
@@ -232,7 +250,8 @@ class TuneOptions:
     def space(self) -> TuningSpace:
         names = list(self.tune) if self.tune is not None else None
         return make_space(self.scheme, names, {n: (lo, hi) for n, lo, hi in self.bounds}, order=self.order,
-                          force_integral=self.force_law == "integral", smith_filter=self.smith_filter)  # fmt: skip
+                          force_integral=self.force_law == "integral", smith_filter=self.smith_filter,
+                          reference_feedforward=self.reference_feedforward)  # fmt: skip
 
 
 # What `python -m legjax.tune` uses unless told otherwise, per scheme (docs/tuning.md, "Defaults").
@@ -243,10 +262,12 @@ class TuneOptions:
 RECOMMENDED: dict[str, dict] = {
     "mpc": {"starts": 64}, "smc": {"starts": 64}, "ladrc": {"starts": 64}, "ladrc4": {"starts": 64},
     # sp since issue 24: trained on the realistic scenarios of MODEL.md §9, the LESO started at its
-    # first measurement, the integral force law; judged on 256 held-out scenarios.
+    # first measurement, the integral force law; judged on 256 held-out scenarios. The cascade is
+    # designed inner loop first (the SMC tuned alone, then the whole from there) and the LADRC
+    # tracks in its feedforward form (k_rf tuned): docs/tuning.md, "The realistic world".
     "sp": {"starts": 64, "order": 2, "predictor": "model", "batch": 8, "force_sensor": "lowpass", "scenario": "realistic",
            "z0_mode": "relative", "force_law": "integral", "smith_filter": True, "weights": (1.0, 1.0, 1.0, 1.0), "test": 256,
-           "steps": 50, "short_steps": 35, "patience": 8},
+           "steps": 50, "short_steps": 35, "patience": 8, "reference_feedforward": True, "inner_first": True},
     # rhmpc: a QP per 10 ms makes each rollout ~10x an smc one, and jaxopt's implicit
     # differentiation is a custom VJP, which forward mode cannot go through.
     "rhmpc": {"starts": 16, "mode": "reverse"},
@@ -383,10 +404,10 @@ class Tuner:
         if "Ki" in labels and float(gains.Ki) == 0.0:
             ki = next(t for t in self.space.tunables if t.label == "Ki")
             start = min(max(KI_START, ki.lower), ki.upper)
-            gains = gains._replace(Ki=jnp.asarray(start))
+            gains = gains._replace(Ki=jnp.asarray(start, dtype=gains.Kf.dtype))
             self.notes.append(f"K_i starts at {start:g} 1/s (Table 2 has no integral force term)")
         if "Tf" in labels and float(gains.Tf) == 0.0:
-            gains = gains._replace(Tf=jnp.asarray(TF_START))
+            gains = gains._replace(Tf=jnp.asarray(TF_START, dtype=gains.Kf.dtype))
             self.notes.append(f"the Smith predictor's filter starts at Tf = {TF_START:g} s (Table 2 has no filter)")
         if self.config.z0_mode == "relative" and hasattr(gains, "z0") and bool(np.any(np.asarray(gains.z0) != 0)):
             gains = gains._replace(z0=jnp.zeros_like(gains.z0))
@@ -453,7 +474,7 @@ class Tuner:
         moved = min(max(start, kf.lower), upper)
         if moved != start:
             text += f" and the start's K_f = {start:.4g} moves to {moved:.4g}"
-            self.params = self.params._replace(gains=gains._replace(Kf=jnp.asarray(moved)))
+            self.params = self.params._replace(gains=gains._replace(Kf=jnp.asarray(moved, dtype=gains.Kf.dtype)))
         if upper >= limit:
             text += " (the given bound reaches past the limit)"
         self.notes.append(text)

@@ -31,12 +31,12 @@ _BOUNDS = {
     "k1": (0.05, 1e3), "k2": (0.05, 1e3),
     "Kp": (0.05, 1e3), "Kf": (0.1, 1e4), "Delta": (0.01, 50.0),
     "omega_o": (0.2, 300.0), "omega_c": (0.2, 300.0), "b0": (0.01, 1e4),
-    "z0": (-50.0, 50.0), "k_ff": (0.0, 1.0), "k_pv": (0.0, 1.0),
+    "z0": (-50.0, 50.0), "k_ff": (0.0, 1.0), "k_pv": (0.0, 1.0), "k_rf": (0.0, 1.0),
     "Ki": (1.0, 5e3),  # the integral force gain (1/s), where Config.force_law = 'integral'
     "Tf": (0.05, 50.0),  # the filtered Smith predictor's time constant (s), where Config.smith_filter
     "q_theta": (1.0, 1e8), "q_dtheta": (1e-3, 1e6), "q_f": (1e-3, 1e5), "r_dtau": (1e-4, 1e3),
 }  # fmt: skip
-_LINEAR = ("z0", "k_ff", "k_pv")
+_LINEAR = ("z0", "k_ff", "k_pv", "k_rf")
 _FIELDS = {
     "mpc": ("k1", "k2"),
     "smc": ("Kp", "Kf", "Delta"),
@@ -47,11 +47,13 @@ _FIELDS["ladrc4"] = _FIELDS["ladrc"]
 _FIELDS["sp"] = _FIELDS["ladrc"] + ("k_pv",)  # the Smith predictor's output weight
 
 
-def _all_tunables(scheme: str, order: int | None = None, force_integral: bool = False, smith_filter: bool = False) -> list[Tunable]:
+def _all_tunables(scheme: str, order: int | None = None, force_integral: bool = False, smith_filter: bool = False,
+                  reference_feedforward: bool = False) -> list[Tunable]:
     order = table2_order(scheme) if order is None else order  # the LESO order N (LADRC schemes only)
     out = []
     fields = _FIELDS[scheme] + (("Ki",) if force_integral and "Kf" in _FIELDS[scheme] else ())
     fields += ("Tf",) if smith_filter and scheme == "sp" else ()
+    fields += ("k_rf",) if reference_feedforward and "omega_c" in _FIELDS[scheme] else ()
     for field in fields:
         lo, hi = _BOUNDS[field]
         log = field not in _LINEAR
@@ -64,9 +66,10 @@ def _all_tunables(scheme: str, order: int | None = None, force_integral: bool = 
     return out
 
 
-def available(scheme: str, order: int | None = None, force_integral: bool = False, smith_filter: bool = False) -> list[str]:
+def available(scheme: str, order: int | None = None, force_integral: bool = False, smith_filter: bool = False,
+              reference_feedforward: bool = False) -> list[str]:
     """Labels that `--tune` accepts for a scheme (field names such as Kp select every component)."""
-    return [t.label for t in _all_tunables(scheme, order, force_integral, smith_filter)]
+    return [t.label for t in _all_tunables(scheme, order, force_integral, smith_filter, reference_feedforward)]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -127,13 +130,14 @@ class TuningSpace:
 
 
 def make_space(scheme: str, names: list[str] | None = None, bounds: dict[str, tuple[float, float]] | None = None,
-               order: int | None = None, force_integral: bool = False, smith_filter: bool = False) -> TuningSpace:
+               order: int | None = None, force_integral: bool = False, smith_filter: bool = False,
+               reference_feedforward: bool = False) -> TuningSpace:
     """The tuning space of `scheme` (LESO order `order`, default Table 2's), restricted to `names`
     (labels or field names), with bounds overridden.
 
     Raises ValueError for an unknown name or a bound that is not 0 < lower < upper.
     """
-    tunables = _all_tunables(scheme, order, force_integral, smith_filter)
+    tunables = _all_tunables(scheme, order, force_integral, smith_filter, reference_feedforward)
     allowed = [t.label for t in tunables] + sorted({t.field for t in tunables if t.index is not None})
     if names is not None:
         unknown = [n for n in names if n not in allowed]
