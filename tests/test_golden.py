@@ -38,8 +38,11 @@ def test_the_golden_file_covers_every_scheme_and_disturbance(golden):
 
 @pytest.mark.parametrize("scheme,disturbance", CASES)
 def test_seeded_metrics_match_the_golden_file(golden, scheme, disturbance):
-    expected = golden["cases"][f"{scheme}/{disturbance}"]
-    actual = _metrics(scheme, disturbance)
+    assert_matches(golden["cases"][f"{scheme}/{disturbance}"], _metrics(scheme, disturbance))
+
+
+def assert_matches(expected: dict, actual: dict) -> None:
+    """One case's metrics against the golden file's, to RTOL (tests/test_default_flags.py too)."""
     assert sorted(actual) == sorted(expected)
     for name, value in expected.items():
         peak = name.replace("f_ref_at_peak", "peak").replace("t_peak", "peak").replace("error_rate", "peak")
