@@ -575,19 +575,21 @@ def _architecture_section() -> list[str]:
     ]
     if smc is not None:
         s_on, s_cut, s_smc = (r["ise_theta1_settled"]["p50"] for r in (on, cut, smc))
-        if s_smc < s_on:
+        if s_smc <= s_on or s_cut > s_smc:
             text.append(f"- The inner SMC alone, which sees the undelayed (biased) joint state and the reference's derivatives, reaches "
-                        f"{g(s_smc)}, below the tuned sp's {g(s_on)}: as tuned, the LADRC's command, which becomes the SMC's position "
-                        "reference, costs more than the outer loop's load correction wins. The paper's claim that the SP is what makes "
-                        "the delayed loop usable holds against the cut loop, not against the inner loop without an outer one.")
+                        f"{g(s_smc)}, against the tuned sp's {g(s_on)} and {g(s_cut)} cut: as tuned, the LADRC's command, which becomes "
+                        "the SMC's position reference, costs more than the outer loop's correction wins. The paper's claim that the SP is "
+                        "what makes the delayed loop usable holds against the cut loop at best, not against the inner loop without an "
+                        "outer one.")
         else:
             share = (s_smc - s_cut) / (s_smc - s_on)
             text.append(f"- The tuned sp reaches {g(s_on)}, 1/{s_smc / s_on:.1f} of the inner SMC alone's {g(s_smc)} (tuned on the same "
                         f"scenarios and loss). With its outer feedback cut it still reaches {g(s_cut)}: {share:.0%} of the gap to smc "
                         "alone is the cascade without the delayed measurement (its inner loop and the LADRC's command), the rest the "
-                        "delayed feedback through the Smith predictor. The paper's claim that the SP makes the delayed loop usable "
-                        f"holds: with it the median is {ratio:.2f}× better than cut and {s_smc / s_on:.1f}× better than the inner loop "
-                        "without an outer one.")
+                        "delayed feedback through the Smith predictor. "
+                        + (f"The paper's claim that the SP makes the delayed loop usable holds: with it the median is {ratio:.2f}× "
+                           f"better than cut and {s_smc / s_on:.1f}× better than the inner loop without an outer one."
+                           if ratio > 1.0 else f"The delayed feedback does not pay here: cut, the median is {ratio:.2f}× the tuned one."))
     return out + text
 
 

@@ -48,6 +48,12 @@ def test_the_tracking_form_makes_the_leso_model_follow_the_reference(order):
     paper = -(sum(float(beta_c[i]) * float(z[i]) for i in range(1, order + 1)) + float(beta_c[0]) * (float(z[0]) - r[0])) / 2.5
     assert float(u27) == pytest.approx(paper, rel=1e-12)
     assert abs(float(gamma + gains.b0 * u27) - r[order]) > 1e-3
+    # Off the reference, with k_rf = 0.4: b0 u = −(β_c(1)(ẑ1 − r) + Σ_{2≤i≤N} β_c(i)(ẑ_i − k r^(i−1)) + ẑ_{N+1} − k r^(N)).
+    zr, k = rng.normal(size=order + 1), 0.4
+    u = ladrc_control(gains, beta_c, tuple(jnp.asarray(v) for v in zr), jnp.asarray(r[0]), tuple(jnp.asarray(k * v) for v in r[1:]))
+    b = [float(v) for v in beta_c]
+    expected = -(b[0] * (zr[0] - r[0]) + sum(b[i] * (zr[i] - k * r[i]) for i in range(1, order)) + zr[order] - k * r[order]) / 2.5
+    assert float(u) == pytest.approx(expected, rel=1e-12)
 
 
 def _sp(k_rf):

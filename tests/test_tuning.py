@@ -1,5 +1,6 @@
 """Gain tuning: the space, the loss, exact gradients, determinism, resume, and bad input."""
 
+import csv
 import json
 
 import jax
@@ -419,3 +420,26 @@ def test_the_inner_stage_tunes_smc_on_the_cascades_scenarios_and_loss():
     assert (inner.scheme, inner.saturation, inner.start, inner.inner_first, inner.adversary) == ("smc", True, None, False, False)
     assert inner.bounds == (("Kf", 0.5, 8.0),)  # the SMC's bounds only
     assert Tuner(inner).space.labels == ["Kp1", "Kp2", "Kf", "Delta", "Ki"]
+    # --tune keeps its SMC part; without one, or with a start of the user's own, there is no first stage.
+    assert TuneOptions.recommended("sp", tune=("omega_o", "Kp")).inner_options().tune == ("Kp",)
+    assert sp.inner_stage and not TuneOptions.recommended("sp", tune=("omega_o",)).inner_stage
+    assert not TuneOptions.recommended("sp", start="gains.json").inner_stage
+    # The torque limit is the cascade's own: on for sp, off for ladrc unless asked.
+    assert TuneOptions("ladrc", inner_first=True).inner_options().saturation is False
+    assert TuneOptions("ladrc", inner_first=True, saturation=150.0).inner_options().saturation == 150.0
+
+
+def test_inner_first_tunes_smc_then_starts_the_cascade_from_it(tmp_path, capsys):
+    out = tmp_path / "cascade"
+    argv = ["--scheme", "ladrc", "--inner-first", "on", "--T", "0.5", "--short-T", "0.5", "--steps", "2", "--short-steps", "0",
+            "--batch", "1", "--test", "1", "--starts", "1", "--no-conditions", "--quiet", "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    inner = json.loads((out / "smc" / "gains.json").read_text())
+    assert inner["scheme"] == "smc" and inner["steps_run"] == 2 and (out / "smc" / "history.csv").is_file()
+    run = json.loads((out / "gains.json").read_text())
+    assert run["options"]["start"] == run["options"]["baseline_smc"] == str(out / "smc" / "gains.json")
+    # The cascade's first step is taken at the inner loop's tuned gains (one start: no population).
+    first = next(csv.DictReader((out / "history.csv").open()))
+    for label, value in (("Kp1", inner["gains"]["Kp"][0]), ("Kp2", inner["gains"]["Kp"][1]), ("Delta", inner["gains"]["Delta"])):
+        assert float(first[f"gain_{label}"]) == pytest.approx(value, rel=1e-12), label
+    assert inner["gains"]["Kp"] != legjax.gains_to_dict(legjax.table2_gains("smc"))["Kp"]  # the inner stage moved them

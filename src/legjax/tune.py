@@ -9,6 +9,7 @@ import contextlib
 import json
 import platform
 import shlex
+import shutil
 import sys
 import time
 import uuid
@@ -80,7 +81,8 @@ def _parser() -> ArgumentParser:
     p.add_argument("--start", default=None, metavar="GAINS.json",
                    help="start the search from a gains file: this scheme's, or for ladrc/ladrc4/sp an smc file (the inner loop tuned first)")
     p.add_argument("--reference-feedforward", default=None, choices=("on", "off"),
-                   help="tune the LADRC's reference feedforward k_rf, its control law's tracking form (ladrc, ladrc4, sp; default off)")
+                   help="tune the LADRC's reference feedforward k_rf, its control law's tracking form (ladrc, ladrc4, sp; default on for sp, "
+                        "off otherwise)")
     p.add_argument("--inner-first", default=None, choices=("on", "off"),
                    help="a cascade (ladrc, ladrc4, sp): tune its SMC inner loop alone first, on the same scenarios and loss, and start "
                         "from it; it is also the evaluation's 'tuned smc alone' (default on for sp; off with --start)")
@@ -307,6 +309,8 @@ def _main(argv: list[str] | None) -> int:
             cluster.initialize(multi)
         with _phase("set-up"):
             tuner = Tuner(options)  # checks every option and the bounds before anything compiles
+            if options.inner_stage and args.resume is None:
+                Tuner(options.inner_options())  # and those of the inner loop's stage (--inner-first)
     except ValueError as err:
         return _failed(fail(PROG, str(err)), multi is not None and worker)
     if cluster.process_index() != 0:
@@ -424,7 +428,7 @@ def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, say: _Say,
             for path in checkpoint.checkpoints(out) + [out / name for name in OWN_FILES]:
                 path.unlink(missing_ok=True)
         command = " ".join(["python -m legjax.tune"] + [shlex.quote(a) for a in argv])
-        if options.inner_first and options.start is None:
+        if options.inner_stage:
             tuner = _inner_stage(tuner, out, say)
             options = tuner.options
         write_json(out / "run.json", {"format": RUN_FORMAT, "run_id": run_id, "command": command, "options": _options_to_json(options)})
@@ -434,6 +438,8 @@ def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, say: _Say,
                 state, opt_state = tuner.initial(say)
         except ValueError:  # nothing was tuned: leave the directory as it was, reusable without --force
             (out / "run.json").unlink(missing_ok=True)
+            if options.inner_first and options.start == str((out / INNER_DIR / "gains.json").resolve()):
+                shutil.rmtree(out / INNER_DIR, ignore_errors=True)  # this call's inner stage
             if created and not any(out.iterdir()):
                 out.rmdir()
             raise
@@ -503,8 +509,11 @@ def _inner_stage(tuner, out: Path, say: _Say):
                       "note": f"the inner loop of the {options.scheme} run in {out}, tuned first (--inner-first)"})  # fmt: skip
     say(f"legjax.tune: inner loop tuned in {state.step} steps (loss {state.best_loss:.4g}): "
         + " ".join(f"{k}={v:.4g}" for k, v in inner.space.describe(state.best_phi).items()) + f"; {path}")
-    cascade = dataclasses.replace(options, start=str(path), baseline_smc=options.baseline_smc or str(path))
-    return Tuner(cascade)
+    path = str(path.resolve())  # a resumed run or a replay of its record may start elsewhere
+    cascade = Tuner(dataclasses.replace(options, start=path, baseline_smc=options.baseline_smc or path))
+    for note in cascade.notes[len(tuner.notes):]:  # what the cascade decided on top (its start)
+        say(f"legjax.tune: {note}")
+    return cascade
 
 
 def _scenario_evaluation(tuner, tuned, out: Path, say) -> dict:

@@ -89,7 +89,10 @@ class TuneOptions:
     force_law: str = "proportional"  # Config.force_law: 'integral' adds the tunable K_i
     smith_filter: bool = False  # Config.smith_filter (sp): the filtered Smith predictor, its tunable Tf
     reference_feedforward: bool = False  # tune the LADRC's reference feedforward k_rf (controllers.ladrc.ladrc_control)
-    inner_first: bool = False  # a cascade (LADRC schemes): tune its SMC inner loop alone first, then start from it (inner_options)
+    # A cascade (LADRC schemes): tune its SMC inner loop alone first (inner_options), then start from
+    # it. The command line does the first stage (tune._inner_stage) and sets `start`; a Tuner made
+    # directly starts where `start` says.
+    inner_first: bool = False
     baseline_smc: str | None = None  # a tuned smc gains file set beside the result in the scenario evaluation
     adversary: bool = True  # search the worst scenario by gradient after tuning (scenario families only)
     start: str | None = None  # a gains file the search starts from (this scheme's, or smc's for the inner loop of a cascade)
@@ -193,13 +196,23 @@ class TuneOptions:
         values = {**RECOMMENDED.get(scheme, {}), **{k: v for k, v in overrides.items() if v is not None}}
         return cls(scheme, **values)
 
+    @property
+    def inner_stage(self) -> bool:
+        """Whether the command line runs the cascade's first stage: `inner_first`, no `start` of
+        the user's own, and (with --tune) some of the SMC's gains to tune."""
+        return self.inner_first and self.start is None and (self.tune is None or any(n in SMC_LABELS for n in self.tune))
+
     def inner_options(self) -> "TuneOptions":
         """The options of a cascade's first stage (`inner_first`): smc alone, tuned on this run's
-        scenarios, training batch, loss, force sensing and force law, with the torque limit
-        on (an equal budget), its steps and population this run's; no held-out study of its own."""
-        saturation = True if self.saturation is None else self.saturation
+        scenarios, training batch, loss, force sensing and force law, with this run's torque limit
+        (an equal budget), its steps and population this run's, the SMC's part of --tune and
+        --bound; no held-out study of its own."""
+        from legjax.config import Config
+
+        saturation = Config(self.scheme).saturation if self.saturation is None else self.saturation
+        tune = None if self.tune is None else tuple(n for n in self.tune if n in SMC_LABELS)
         return dataclasses.replace(
-            self, scheme="smc", tune=None, bounds=tuple(b for b in self.bounds if b[0] in ("Kp", "Kp1", "Kp2", "Kf", "Delta", "Ki")),
+            self, scheme="smc", tune=tune, bounds=tuple(b for b in self.bounds if b[0] in SMC_LABELS),
             order=None, predictor="oracle", delay=None, delay_mismatch=0.0, saturation=saturation, z0_mode="absolute",
             smith_filter=False, reference_feedforward=False, inner_first=False, start=None, baseline_smc=None,
             adversary=False, conditions=False,
@@ -253,6 +266,8 @@ class TuneOptions:
                           force_integral=self.force_law == "integral", smith_filter=self.smith_filter,
                           reference_feedforward=self.reference_feedforward)  # fmt: skip
 
+
+SMC_LABELS = ("Kp", "Kp1", "Kp2", "Kf", "Delta", "Ki")  # what --tune and --bound may name of the SMC
 
 # What `python -m legjax.tune` uses unless told otherwise, per scheme (docs/tuning.md, "Defaults").
 # Every scheme searches from a population. For sp, the main job, the measurements of issue 11 chose
