@@ -652,7 +652,10 @@ def _finish(tuner, state, out: Path, elapsed: float, say: _Say) -> int:
         "versions": _versions(), "git_commit": git_commit(),
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "elapsed_s": elapsed,
     }))  # fmt: skip
-    say(f"legjax.tune: wrote {out}/gains.json, history.csv, heldout.csv, heldout_conditions.csv, before_after.png, loss.png")
+    written = ["gains.json", "history.csv", "heldout.csv"]
+    written += ["heldout_scenarios.csv"] if evaluation is not None else ["heldout_conditions.csv"] if options.conditions else []
+    written += [f"{INNER_DIR}/gains.json"] if (out / INNER_DIR / "gains.json").is_file() else []
+    say(f"legjax.tune: wrote {out}/{', '.join(written)}, before_after.png, loss.png")
     say(f"legjax.tune: replay with: python -m legjax.simulate --scheme {options.scheme} --gains {out}/gains.json --plot tuned.png")
     return 0
 
