@@ -297,7 +297,7 @@ def _main(argv: list[str] | None) -> int:
             if multi is None or multi.process_id == 0:  # in a multi-process run, process 0 owns --out
                 check_out_dir(out, args.force)
             run_id = uuid.uuid4().hex
-            if multi is not None and options.inner_first and options.start is None:
+            if multi is not None and options.inner_stage:
                 raise ValueError("--inner-first runs on one process: tune smc first and pass its gains with --start, or give --inner-first off")
         start_jax(cache=not args.no_cache)
         _start_profile(args.profile)
@@ -309,15 +309,15 @@ def _main(argv: list[str] | None) -> int:
             cluster.initialize(multi)
         with _phase("set-up"):
             tuner = Tuner(options)  # checks every option and the bounds before anything compiles
-            if options.inner_stage and args.resume is None:
-                Tuner(options.inner_options())  # and those of the inner loop's stage (--inner-first)
+            # and those of the inner loop's stage (--inner-first), which _run tunes first
+            inner = Tuner(options.inner_options()) if options.inner_stage and args.resume is None else None
     except ValueError as err:
         return _failed(fail(PROG, str(err)), multi is not None and worker)
     if cluster.process_index() != 0:
         return _population_share(tuner)
     say = _Say(args.quiet, tuner.notes)
     try:
-        code = _run(tuner, out, run_id, resume=args.resume is not None, force=args.force, say=say, argv=argv)
+        code = _run(tuner, out, run_id, resume=args.resume is not None, force=args.force, say=say, argv=argv, inner=inner)
         _finish_profile(out, code)
         return code
     except ValueError as err:  # found at the start of the search (every starting point diverges)
@@ -396,7 +396,8 @@ def _searches_population(tuner, searches: bool) -> None:
     cluster.broadcast(np.asarray(searches and tuner.options.starts > 1))
 
 
-def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, say: _Say, argv: list[str]) -> int:
+def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, say: _Say, argv: list[str], inner=None) -> int:
+    """The run in `out`; `inner`: the Tuner of the cascade's inner loop, tuned first (--inner-first)."""
     from legjax.io import temporaries, write_csv, write_json
     from legjax.tuning import checkpoint
 
@@ -428,8 +429,8 @@ def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, say: _Say,
             for path in checkpoint.checkpoints(out) + [out / name for name in OWN_FILES]:
                 path.unlink(missing_ok=True)
         command = " ".join(["python -m legjax.tune"] + [shlex.quote(a) for a in argv])
-        if options.inner_stage:
-            tuner = _inner_stage(tuner, out, say)
+        if inner is not None:
+            tuner = _inner_stage(tuner, inner, out, say)
             options = tuner.options
         write_json(out / "run.json", {"format": RUN_FORMAT, "run_id": run_id, "command": command, "options": _options_to_json(options)})
         _searches_population(tuner, True)
@@ -474,10 +475,10 @@ def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, say: _Say,
     return _finish(tuner, state, out, time.perf_counter() - started, say)
 
 
-def _inner_stage(tuner, out: Path, say: _Say):
-    """--inner-first: tune the cascade's SMC inner loop alone on the same scenarios and loss
-    (TuneOptions.inner_options), write it to out/smc/, and return the cascade's Tuner starting from
-    it, with it as the evaluation's "tuned smc alone" (unless --baseline-smc names another)."""
+def _inner_stage(tuner, inner, out: Path, say: _Say):
+    """--inner-first: tune the cascade's SMC inner loop alone on the same scenarios and loss (`inner`,
+    the Tuner of TuneOptions.inner_options), write it to out/smc/, and return the cascade's Tuner
+    starting from it, with it as the evaluation's "tuned smc alone" (unless --baseline-smc names another)."""
     import dataclasses
 
     import jax.numpy as jnp
@@ -487,7 +488,6 @@ def _inner_stage(tuner, out: Path, say: _Say):
     from legjax.tuning import Tuner
 
     options = tuner.options
-    inner = Tuner(options.inner_options())
     say(f"legjax.tune: the cascade's inner loop first: smc alone, tuning {', '.join(inner.space.labels)} on the same "
         f"{options.batch} training scenarios and loss")  # fmt: skip
     for note in inner.notes:

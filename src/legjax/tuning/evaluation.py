@@ -66,15 +66,14 @@ def _paper_structure(options, force_sensor: str, kf: float | None):
 def smc_variant(options, path: str):
     """(Config, Params) of a tuned smc gains file in the run's family and force sensing, its force
     law the one its K_i implies."""
-    from legjax.config import Config, gains_from_dict
+    from legjax.config import gains_from_dict
     from legjax.io import load_gains_file
 
     values = load_gains_file(path, "smc")
     law = "integral" if float(values.get("Ki", 0.0)) != 0.0 else "proportional"
     # Equal budgets: the run's torque limit (sp saturates by default) and force sensing.
-    saturation = Config(options.scheme).saturation if options.saturation is None else options.saturation
     smc = dataclasses.replace(options, scheme="smc", order=None, predictor="oracle", delay=None, z0_mode="absolute", force_law=law,
-                              smith_filter=False, saturation=saturation)  # fmt: skip
+                              smith_filter=False, saturation=options.effective_saturation)  # fmt: skip
     config, params = smc.setup(options.T)
     return config, params._replace(gains=gains_from_dict("smc", values))
 

@@ -197,6 +197,14 @@ class TuneOptions:
         return cls(scheme, **values)
 
     @property
+    def effective_saturation(self) -> bool | float:
+        """--saturation, or the scheme's default torque limit (on for ladrc4 and sp): what a
+        baseline set beside this run gets, an equal budget."""
+        from legjax.config import Config
+
+        return Config(self.scheme).saturation if self.saturation is None else self.saturation
+
+    @property
     def inner_stage(self) -> bool:
         """Whether the command line runs the cascade's first stage: `inner_first`, no `start` of
         the user's own, and (with --tune) some of the SMC's gains to tune."""
@@ -207,13 +215,10 @@ class TuneOptions:
         scenarios, training batch, loss, force sensing and force law, with this run's torque limit
         (an equal budget), its steps and population this run's, the SMC's part of --tune and
         --bound; no held-out study of its own."""
-        from legjax.config import Config
-
-        saturation = Config(self.scheme).saturation if self.saturation is None else self.saturation
         tune = None if self.tune is None else tuple(n for n in self.tune if n in SMC_LABELS)
         return dataclasses.replace(
             self, scheme="smc", tune=tune, bounds=tuple(b for b in self.bounds if b[0] in SMC_LABELS),
-            order=None, predictor="oracle", delay=None, delay_mismatch=0.0, saturation=saturation, z0_mode="absolute",
+            order=None, predictor="oracle", delay=None, delay_mismatch=0.0, saturation=self.effective_saturation, z0_mode="absolute",
             smith_filter=False, reference_feedforward=False, inner_first=False, start=None, baseline_smc=None,
             adversary=False, conditions=False,
         )  # fmt: skip
