@@ -9,6 +9,7 @@ new leaf values never recompile (`_strong` keeps every leaf a strongly typed flo
 that a replaced leaf has the abstract value of the one it replaces).
 """
 
+import dataclasses
 import functools
 import itertools
 import math
@@ -627,7 +628,7 @@ def test_each_family_asks_for_the_static_switches_its_knobs_need():
 
 
 # ---------------------------------------------------------------------------------------------
-# 9. z0_mode='relative': ẑ1(0) is the LESO's first measurement plus z0_1.
+# 9. z0_mode='relative' and 'bumpless': ẑ1(0) is the LESO's first measurement plus z0_1.
 
 
 def test_relative_z0_starts_the_leso_at_its_first_measurement_ladrc4():
@@ -667,10 +668,47 @@ def test_relative_z0_starts_the_leso_at_its_first_measurement_sp(feedback):
     assert float(sample.measurement) == pytest.approx(expected, abs=1e-14)
 
 
+@pytest.mark.parametrize("scheme", ["ladrc4", "sp"])
+def test_bumpless_z0_hands_the_smc_its_first_measurement(scheme):
+    """z0_mode='bumpless': ẑ1 … ẑ_N(0) as 'relative', and ẑ_{N+1}(0) such that Eq. (27), in its
+    tracking form (k_rf ≠ 0), hands the SMC θ1d*(0) = y(0) − z0_{N+1}/b0: with zero offsets the SMC
+    starts with no position error. Checked against Eq. (27) written out with the reference's
+    analytic derivatives (θ1d = 0.5 + 0.8 sin t: θ1d(0) = 0.5, θ1d' = 0.8, θ1d'' = 0)."""
+    if scheme == "sp":
+        relative = dataclasses.replace(SP_FIRST["on"], z0_mode="relative")
+        params = _sp_params(relative, encoder_bias=0.01, noise=_noise(outer=1e-3))
+    else:
+        relative, params = OUTER, OUTER_PARAMS._replace(noise=_noise(outer=1e-3))
+    bumpless = dataclasses.replace(relative, z0_mode="bumpless")
+    n = relative.order + 1
+    z0 = np.linspace(0.05, 0.3, n)
+    gains = params.gains._replace(z0=_a(z0), k_rf=_a(0.7), b0=_a(3.0))
+    params = params._replace(gains=gains)
+    state_r, sample_r = _first_step(relative, params, KEY)
+    state_b, sample_b = _first_step(bumpless, params, KEY)
+    z_r, z_b = (np.array([float(v) for v in s.z]) for s in (state_r, state_b))
+    np.testing.assert_array_equal(z_b[:-1], z_r[:-1])
+    y0 = float(sample_b.measurement)
+    assert y0 == float(sample_r.measurement)
+    star0 = float(rollout(bumpless, params, KEY).theta1_star[0])
+    assert star0 == pytest.approx(y0 - z0[-1] / 3.0, abs=1e-12)
+    # Eq. (27) in tracking form, written out: b0 u = ω_c^N (r − ẑ1) + Σ_i C(N, i−1) ω_c^(N−i+1) (k_rf r^(i−1) − ẑ_i) + k_rf r^(N) − ẑ_{N+1}.
+    N, wc = relative.order, float(gains.omega_c)
+    r = [0.5, 0.8, 0.0, -0.8, 0.0][: N + 1]
+    total = wc**N * (r[0] - z_b[0]) + sum(math.comb(N, N - i + 1) * wc ** (N - i + 1) * (0.7 * r[i - 1] - z_b[i - 1]) for i in range(2, N + 1))
+    total += 0.7 * r[N] - z_b[N]
+    assert total / 3.0 == pytest.approx(star0, abs=1e-10)
+    # Without the offset the first position error the SMC sees is the bias alone.
+    zero = params._replace(gains=gains._replace(z0=_a(np.zeros(n))))
+    assert float(rollout(bumpless, zero, KEY).theta1_star[0]) == pytest.approx(y0, abs=1e-12)
+
+
 def test_z0_mode_is_checked():
     assert Config("ladrc4").z0_mode == "absolute"  # the paper's ẑ(0) = z0 by default
     with pytest.raises(ValueError, match="z0_mode='relative' applies only to the LADRC schemes"):
         Config("smc", z0_mode="relative")
+    with pytest.raises(ValueError, match="z0_mode='bumpless' applies only to the LADRC schemes"):
+        Config("mpc", z0_mode="bumpless")
     with pytest.raises(ValueError, match="z0_mode='initial' is not one of"):
         Config("sp", z0_mode="initial")
 

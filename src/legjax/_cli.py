@@ -140,8 +140,8 @@ def add_scenario_arguments(parser, defaults: str = "") -> None:
     parser.add_argument("--outer-feedback", default=None, choices=OUTER_FEEDBACK,
                         help="sp: 'cut' feeds the LESO the predictor's output alone (default on)")
     parser.add_argument("--z0-mode", default=None, choices=Z0_MODES,
-                        help="LADRC schemes: the LESO's initial state, absolute ẑ(0) = z0 (the default) or relative to its first "
-                             "measurement")  # fmt: skip
+                        help="LADRC schemes: the LESO's initial state, absolute ẑ(0) = z0 (the default), relative to its first "
+                             "measurement, or bumpless (relative, and the first θ1d* handed to the SMC is that measurement)")  # fmt: skip
     parser.add_argument("--smith-filter", default=None, choices=("on", "off"),
                         help="sp: the filtered Smith predictor, its time constant the gain Tf (default off)")
     parser.add_argument("--force-law", default=None, choices=FORCE_LAWS,

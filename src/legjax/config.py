@@ -41,7 +41,7 @@ SMC_REFERENCES = ("setpoint", "feedforward")
 FORCE_SENSORS = ("ideal", "delay", "lowpass")
 OUTER_FEEDBACK = ("on", "cut")
 FORCE_LAWS = ("proportional", "integral")
-Z0_MODES = ("absolute", "relative")
+Z0_MODES = ("absolute", "relative", "bumpless")
 _DELAY_SCHEMES = ("ladrc4", "sp")  # the paper's third group: sensor, 2 s delay, saturation
 
 
@@ -92,7 +92,9 @@ class Config:
       delayed measurement y (the ablation of docs/tuning.md: what the delayed feedback is worth).
     z0_mode: the LESO's initial state: 'absolute' (the paper's ẑ(0) = z0) or 'relative'
       (ẑ1(0) = y(0) + z0_1, the LESO's first measurement plus an offset; ẑ_i(0) = z0_i for i ≥ 2),
-      which generalises over initial states (MODEL.md §9).
+      which generalises over initial states (MODEL.md §9); 'bumpless' is 'relative' with
+      ẑ_{N+1}(0) moved so that the first θ1d* equals y(0) (`rollout._bumpless_z0`): the SMC
+      starts with no position error, whatever the initial state and reference.
     sensor_delay_varies: the true sensor delay `Params.sensor_delay` differs between the rollouts
       of a vmapped batch (scenario families, delay mismatch): lays the sensor delay line out for a
       per-rollout read (`legjax.delay`, `read_first`), 4x faster for the forward-mode tuning

@@ -244,14 +244,29 @@ def _initial_state(config: Config, params: Params, pre: _Precomputed, noise0=Non
             first_measurement = y_hat_seen0
         else:
             first_measurement = first_measurement + (y_hat_seen0 - y_hat0)
-    if config.z0_mode == "relative":  # ẑ1(0) = y(0) + z0_1: the LESO starts at its first measurement
+    ref0 = reference(params.reference, jnp.zeros_like(x0[0]))
+    if config.z0_mode != "absolute":  # ẑ1(0) = y(0) + z0_1: the LESO starts at its first measurement
         z0 = (first_measurement + z0[0],) + tuple(z0[1:])
+    if config.z0_mode == "bumpless":
+        z0 = _bumpless_z0(config, params, pre, z0, ref0, first_measurement)
     updates["z"] = z0
     if n_control:
-        ref0 = reference(params.reference, jnp.zeros_like(x0[0]))
         u0 = ladrc_control(params.gains.ladrc, pre.beta_c, z0, ref0.theta1, _reference_feedforward(config, params, ref0))
         updates["control_buffer"] = delay_line.delay_init(n_control, u0)
     return state._replace(**updates)
+
+
+def _bumpless_z0(config: Config, params: Params, pre: _Precomputed, z0: tuple, ref0, y0) -> tuple:
+    """z0_mode='bumpless': ẑ_{N+1}(0) = z0_{N+1} + the total disturbance at which Eq. (27) hands
+    the SMC θ1d*(0) = y(0), the LESO's first measurement (ADRC's bumpless start: the observer's
+    disturbance estimate starts where the loop is at rest, so the SMC sees no position error at
+    t = 0). u is affine in ẑ_{N+1} with slope −β_c(N+1)/b0, so the value is exact; with
+    z0_{N+1} ≠ 0, θ1d*(0) = y(0) − z0_{N+1}/b0."""
+    feedforward = _reference_feedforward(config, params, ref0)
+    zero_last = z0[:-1] + (jnp.zeros_like(z0[-1]),)
+    u_rest = ladrc_control(params.gains.ladrc, pre.beta_c, zero_last, ref0.theta1, feedforward)
+    at_rest = params.gains.ladrc.b0 * (u_rest - y0)
+    return z0[:-1] + (z0[-1] + at_rest,)
 
 
 def _reference_feedforward(config: Config, params: Params, ref) -> tuple:

@@ -119,18 +119,44 @@ def evaluate(tuner, tuned_gains, say=None) -> dict:
     say(f"legjax.tune: evaluating tuned on the paper scenario ({options.force_sensor} force sensing, 16 seeds)")
     m = batch_metrics_jit(config, params, keys_of([1000 * options.seed + 500 + i for i in range(16)]))
     rows.append({"controller": "tuned", "set": "paper scenario", **summarise(m)})
+    floor = force_floor_row(tuner.config, tuner.params, heldout, options.family)
+    if floor is not None:
+        rows.append(floor)
     return {"rows": rows, "raw": raw, "heldout": heldout, "corners": corners}
 
 
+FLOOR_LABEL = "force floor (any causal controller)"
+
+
+def force_floor_row(config, params, batch: ScenarioBatch, family) -> dict | None:
+    """The held-out set's force floor (`legjax.studies.force_floor`: the regular-set ISE f that
+    no causal controller with this sampled force sensor goes below, in expectation, along the
+    reference) as a row of the table with ISE f alone; None under ideal force sensing or a
+    disturbance other than 'uniform'."""
+    from legjax.scenarios import apply
+    from legjax.studies.force_floor import force_floor
+
+    if config.force_sensor == "ideal" or config.disturbance != "uniform":
+        return None
+    floors = jax.jit(jax.vmap(lambda knobs: force_floor(config, apply(params, knobs, family))))(batch.knobs)
+    row = summarise({name: np.zeros_like(floors) for name in SUMMARY_METRICS + ("peak_tau1", "peak_tau2")}
+                    | {"ise_f": floors, "diverged": np.zeros(floors.shape, bool)})  # fmt: skip
+    for name in SUMMARY_METRICS:
+        if name != "ise_f":
+            row[name] = {s: math.nan for s in STATISTICS}
+    return {"controller": FLOOR_LABEL, "set": "held-out", **row}
+
+
 def format_rows(rows: list[dict]) -> str:
-    head = f"{'controller':34s} {'set':15s} {'div':>7s} | {'ISE θ1 mean/p95/max':>26s} | {'settled ISE θ1 p50/p95/max':>28s} | " \
+    head = f"{'controller':36s} {'set':15s} {'div':>7s} | {'ISE θ1 mean/p95/max':>26s} | {'settled ISE θ1 p50/p95/max':>28s} | " \
            f"{'ISE f p50/p95':>15s} | {'peak τ p99/max':>13s}"  # fmt: skip
     lines = [head, "-" * len(head)]
     for r in rows:
         def g(metric, *stats):
-            return "/".join(f"{r[metric][s]:.3g}" for s in stats)
+            values = [r[metric][s] for s in stats]
+            return "—" if all(math.isnan(v) for v in values) else "/".join(f"{v:.3g}" for v in values)
 
-        lines.append(f"{r['controller']:34s} {r['set']:15s} {r['diverged']:>3d}/{r['n']:<3d} | {g('ise_theta1', 'mean', 'p95', 'max'):>26s} | "
+        lines.append(f"{r['controller']:36s} {r['set']:15s} {r['diverged']:>3d}/{r['n']:<3d} | {g('ise_theta1', 'mean', 'p95', 'max'):>26s} | "
                      f"{g('ise_theta1_settled', 'p50', 'p95', 'max'):>28s} | {g('ise_f', 'p50', 'p95'):>15s} | "
                      f"{g('peak_tau_commanded', 'p99', 'max'):>13s}")  # fmt: skip
     return "\n".join(lines)

@@ -85,7 +85,7 @@ class TuneOptions:
     search_seed: int | None = None  # seed of the multi-start draw (None: seed); the training rollouts keep seed's
     scenario: str = "paper"  # the scenario family of training and held-out rollouts (legjax.scenarios)
     knobs: tuple = ()  # (name, value) overrides of the family's knobs
-    z0_mode: str = "absolute"  # Config.z0_mode (LADRC schemes): 'relative' starts the LESO at its first measurement
+    z0_mode: str = "absolute"  # Config.z0_mode (LADRC schemes): 'relative'/'bumpless' start the LESO at its first measurement
     force_law: str = "proportional"  # Config.force_law: 'integral' adds the tunable K_i
     smith_filter: bool = False  # Config.smith_filter (sp): the filtered Smith predictor, its tunable Tf
     reference_feedforward: bool = False  # tune the LADRC's reference feedforward k_rf (controllers.ladrc.ladrc_control)
@@ -282,11 +282,12 @@ SMC_LABELS = ("Kp", "Kp1", "Kp2", "Kf", "Delta", "Ki")  # what --tune and --boun
 RECOMMENDED: dict[str, dict] = {
     "mpc": {"starts": 64}, "smc": {"starts": 64}, "ladrc": {"starts": 64}, "ladrc4": {"starts": 64},
     # sp since issue 24: trained on the realistic scenarios of MODEL.md §9, the LESO started at its
-    # first measurement, the integral force law; judged on 256 held-out scenarios. The cascade is
+    # first measurement and bumpless (the SMC's first reference is that measurement), the integral
+    # force law; judged on 256 held-out scenarios. The cascade is
     # designed inner loop first (the SMC tuned alone, then the whole from there) and the LADRC
     # tracks in its feedforward form (k_rf tuned): docs/tuning.md, "The realistic world".
     "sp": {"starts": 64, "order": 2, "predictor": "model", "batch": 8, "force_sensor": "lowpass", "scenario": "realistic",
-           "z0_mode": "relative", "force_law": "integral", "smith_filter": True, "weights": (1.0, 1.0, 1.0, 1.0), "test": 256,
+           "z0_mode": "bumpless", "force_law": "integral", "smith_filter": True, "weights": (1.0, 1.0, 1.0, 1.0), "test": 256,
            "steps": 50, "short_steps": 35, "patience": 8, "reference_feedforward": True, "inner_first": True},
     # rhmpc: a QP per 10 ms makes each rollout ~10x an smc one, and jaxopt's implicit
     # differentiation is a custom VJP, which forward mode cannot go through.
@@ -429,9 +430,9 @@ class Tuner:
         if "Tf" in labels and float(gains.Tf) == 0.0:
             gains = gains._replace(Tf=jnp.asarray(TF_START, dtype=gains.Kf.dtype))
             self.notes.append(f"the Smith predictor's filter starts at Tf = {TF_START:g} s (Table 2 has no filter)")
-        if self.config.z0_mode == "relative" and hasattr(gains, "z0") and bool(np.any(np.asarray(gains.z0) != 0)):
+        if self.config.z0_mode != "absolute" and hasattr(gains, "z0") and bool(np.any(np.asarray(gains.z0) != 0)):
             gains = gains._replace(z0=jnp.zeros_like(gains.z0))
-            self.notes.append("ẑ(0) is relative to the LESO's first measurement: its offsets start at 0")
+            self.notes.append(f"ẑ(0) is {self.config.z0_mode} (relative to the LESO's first measurement): its offsets start at 0")
         self.params = self.params._replace(gains=gains)
 
     def _start_from_file(self) -> None:
