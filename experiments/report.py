@@ -559,19 +559,28 @@ def _architecture_section() -> list[str]:
             cells.append(f"{g(st['p50'])} [{g(st['p95'])}], {r['diverged']}/{r['n']} diverged")
         out.append(f"| {arm} | " + " | ".join(cells) + " |")
     on, cut = rows[("as drawn", "sp, feedback on")], rows[("as drawn", "sp, feedback cut")]
-    on0, cut0 = rows[("load 0", "sp, feedback on")], rows[("load 0", "sp, feedback cut")]
     smc = rows.get(("as drawn", "smc alone"))
-    ratio = cut["ise_theta1_settled"]["p50"] / on["ise_theta1_settled"]["p50"]
-    ratio0 = cut0["ise_theta1_settled"]["p50"] / on0["ise_theta1_settled"]["p50"]
+
+    def cut_ratio(arm):  # cut / on, settled p50
+        return rows[(arm, "sp, feedback cut")]["ise_theta1_settled"]["p50"] / rows[(arm, "sp, feedback on")]["ise_theta1_settled"]["p50"]
+
+    ratio = cut_ratio("as drawn")
+    ratios = {arm: cut_ratio(arm) for arm in arms}
+    knob_arms = [arm for arm in ("encoder bias 0", "load 0") if arm in ratios]
+    # The knob whose removal shrinks what the feedback is worth the most is what it is there for.
+    main_arm = min(knob_arms, key=lambda arm: ratios[arm]) if knob_arms else None
+    main_knob = {"encoder bias 0": "encoder bias", "load 0": "load step"}.get(main_arm)
     text = [
         "",
         f"Settled ISE θ1 (t ≥ 10 s, rad²·s), median [95th percentile] over {data['n']} held-out realistic scenarios, for the "
         f"tuned sp of `{data['gains']}` with its delayed outer feedback on and cut (the LESO sees the predictor's ŷ alone), "
         "and tuned smc alone; each row fixes the named knobs at 0. Made by `python tuning/feedback_ablation.py` (docs/tuning.md).",
         "",
-        f"- With the load steps the delayed feedback pays: cut, the median is {ratio:.2f}× worse; without them {ratio0:.2f}×. "
-        "What the slow, delayed outer loop is for in this architecture is the load step, which the inner SMC (no integral action on "
-        "θ1) rejects only in proportion to its stiffness; the encoder bias (≤ 0.02 rad) is too small to matter in ISE.",
+        "- Cut, the median is " + ", ".join(f"{ratios[arm]:.2f}× worse {('as drawn' if arm == 'as drawn' else 'with the ' + arm)}"
+                                              for arm in arms) + "."
+        + (f" Removing the {main_knob} shrinks what the delayed feedback is worth the most: in this architecture the slow, delayed "
+           "outer loop is there for what the inner SMC cannot see or reject, a bias of its encoders (≤ 0.02 rad) and a load step (no "
+           "integral action on θ1, rejected only in proportion to its stiffness)." if main_knob else ""),
     ]
     if smc is not None:
         s_on, s_cut, s_smc = (r["ise_theta1_settled"]["p50"] for r in (on, cut, smc))

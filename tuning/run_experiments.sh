@@ -18,7 +18,7 @@ tune() {  # tune OUT ARGS...: one run, its printed tables kept as OUT/heldout.tx
 # held-out record (the same gains).
 tune sp_realistic --scheme sp
 tune smc_realistic --scheme smc --scenario realistic --force-sensor lowpass --force-law integral --saturation 200 \
-  --batch 8 --weights 1,1,1,1 --steps 50 --short-steps 35 --patience 8 --test 256 --no-adversary
+  --batch 8 --weights 0.25,1,1,1 --steps 50 --short-steps 35 --patience 8 --test 256 --no-adversary
 python tuning/feedback_ablation.py experiments/tuning/sp_realistic/gains.json --smc experiments/tuning/sp_realistic/smc/gains.json \
   --out experiments/tuning/sp_realistic/feedback_ablation.json
 

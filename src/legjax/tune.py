@@ -72,7 +72,7 @@ def _parser() -> ArgumentParser:
     p.add_argument("--mode", default=None, choices=("reverse", "forward"),
                    help="gradient mode (default forward: faster for the default gains, memory independent of T; reverse for rhmpc)")
     p.add_argument("--weights", default=None, help="weights of ISE_θ1, ISE_f, the torque penalty and (optional 4th) the settled ISE_θ1 "
-                   "(default 1,1,1,1 for sp, else 1,1,1)")
+                   "(default 0.25,1,1,1 for sp, else 1,1,1)")
     add_scenario_arguments(p, defaults="tune's sp defaults: --scenario realistic --z0-mode bumpless --force-law integral; "
                                         "--outer-feedback is evaluated as an ablation, not tuned")  # fmt: skip
     p.add_argument("--baseline-smc", default=None, metavar="GAINS.json",

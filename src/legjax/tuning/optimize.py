@@ -285,9 +285,11 @@ RECOMMENDED: dict[str, dict] = {
     # first measurement and bumpless (the SMC's first reference is that measurement), the integral
     # force law; judged on 256 held-out scenarios. The cascade is
     # designed inner loop first (the SMC tuned alone, then the whole from there) and the LADRC
-    # tracks in its feedforward form (k_rf tuned): docs/tuning.md, "The realistic world".
+    # tracks in its feedforward form (k_rf tuned). The whole-run ISE θ1, mostly the start-up from up
+    # to 1.3 rad of initial error, weighs 0.25: at 1 the tuner bought a fast start with commanded
+    # torques beyond the limit. docs/tuning.md, "The realistic world".
     "sp": {"starts": 64, "order": 2, "predictor": "model", "batch": 8, "force_sensor": "lowpass", "scenario": "realistic",
-           "z0_mode": "bumpless", "force_law": "integral", "smith_filter": True, "weights": (1.0, 1.0, 1.0, 1.0), "test": 256,
+           "z0_mode": "bumpless", "force_law": "integral", "smith_filter": True, "weights": (0.25, 1.0, 1.0, 1.0), "test": 256,
            "steps": 50, "short_steps": 35, "patience": 8, "reference_feedforward": True, "inner_first": True},
     # rhmpc: a QP per 10 ms makes each rollout ~10x an smc one, and jaxopt's implicit
     # differentiation is a custom VJP, which forward mode cannot go through.
