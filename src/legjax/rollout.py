@@ -260,7 +260,7 @@ def _bumpless_z0(config: Config, params: Params, pre: _Precomputed, z0: tuple, r
     """z0_mode='bumpless': ẑ_{N+1}(0) = z0_{N+1} + the total disturbance at which Eq. (27) hands
     the SMC θ1d*(0) = y(0), the LESO's first measurement (ADRC's bumpless start: the observer's
     disturbance estimate starts where the loop is at rest, so the SMC sees no position error at
-    t = 0). u is affine in ẑ_{N+1} with slope −β_c(N+1)/b0, so the value is exact; with
+    t = 0). u is affine in ẑ_{N+1} with slope −1/b0 (β_c(N+1) = 1), so the value is exact; with
     z0_{N+1} ≠ 0, θ1d*(0) = y(0) − z0_{N+1}/b0."""
     feedforward = _reference_feedforward(config, params, ref0)
     zero_last = z0[:-1] + (jnp.zeros_like(z0[-1]),)

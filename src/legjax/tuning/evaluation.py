@@ -31,13 +31,17 @@ def summarise(m: dict) -> dict:
     ok = ~m["diverged"].astype(bool)
     out = {"n": int(ok.size), "diverged": int((~ok).sum())}
     for name in SUMMARY_METRICS:
-        v = m[name][ok].astype(np.float64)
-        if v.size:
-            q = np.percentile(v, (50, 95, 99))
-            out[name] = {"mean": float(v.mean()), "p50": float(q[0]), "p95": float(q[1]), "p99": float(q[2]), "max": float(v.max())}
-        else:
-            out[name] = {s: math.nan for s in STATISTICS}
+        out[name] = statistics(m[name][ok])
     return out
+
+
+def statistics(values) -> dict:
+    """{mean, p50, p95, p99, max} of values (NaN for none)."""
+    v = np.asarray(values, dtype=np.float64)
+    if not v.size:
+        return {s: math.nan for s in STATISTICS}
+    q = np.percentile(v, (50, 95, 99))
+    return {"mean": float(v.mean()), "p50": float(q[0]), "p95": float(q[1]), "p99": float(q[2]), "max": float(v.max())}
 
 
 def corner_batch(seed: int, dtype=None) -> ScenarioBatch:
@@ -139,12 +143,8 @@ def force_floor_row(config, params, batch: ScenarioBatch, family) -> dict | None
     if config.force_sensor == "ideal" or config.disturbance != "uniform":
         return None
     floors = jax.jit(jax.vmap(lambda knobs: force_floor(config, apply(params, knobs, family))))(batch.knobs)
-    row = summarise({name: np.zeros_like(floors) for name in SUMMARY_METRICS + ("peak_tau1", "peak_tau2")}
-                    | {"ise_f": floors, "diverged": np.zeros(floors.shape, bool)})  # fmt: skip
-    for name in SUMMARY_METRICS:
-        if name != "ise_f":
-            row[name] = {s: math.nan for s in STATISTICS}
-    return {"controller": FLOOR_LABEL, "set": "held-out", **row}
+    row = {name: statistics(floors if name == "ise_f" else ()) for name in SUMMARY_METRICS}
+    return {"controller": FLOOR_LABEL, "set": "held-out", "n": int(floors.shape[0]), "diverged": 0, **row}
 
 
 def format_rows(rows: list[dict]) -> str:
