@@ -142,16 +142,21 @@ def _study(args):
     from legjax.run import configure
     from legjax.studies.montecarlo import Study, parse_grid
 
+    if isinstance(args.gains, str):
+        from legjax.io import load_gains_file, load_gains_structure
+
+        # What the gains were tuned with (ẑ(0)'s mode, the force law, the filter), unless told
+        # otherwise, as `configure` does for a path: study.json then records it beside the values.
+        for name, value in load_gains_structure(args.gains).items():
+            if getattr(args, name) is None:
+                setattr(args, name, ("on" if value else "off") if name == "smith_filter" else value)
+        args.gains = load_gains_file(args.gains, args.scheme)  # the values, so that study.json holds them
     fam, fields = _scenario(args)
     if args.force_sensor is not None:
         fields["force_sensor"] = args.force_sensor
     grid = parse_grid(args.delay) if args.delay is not None else None
     if args.chunk is None:
         args.chunk = CPU_CHUNK if jax.default_backend() == "cpu" else ACCELERATOR_CHUNK
-    if isinstance(args.gains, str):
-        from legjax.io import load_gains_file
-
-        args.gains = load_gains_file(args.gains, args.scheme)  # the values, so that study.json holds them
     config, params = configure(
         args.scheme, disturbance=args.disturbance, T=args.T, dt=args.dt, delay=max(grid) if grid else None,
         saturation=args.saturation, predictor=args.predictor, gains=args.gains, force_bandwidth=args.force_bandwidth,
