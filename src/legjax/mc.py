@@ -145,12 +145,13 @@ def _study(args):
     if isinstance(args.gains, str):
         from legjax.io import load_gains_file, load_gains_structure
 
+        path = args.gains
+        args.gains = load_gains_file(path, args.scheme)  # the values (checked), so that study.json holds them
         # What the gains were tuned with (ẑ(0)'s mode, the force law, the filter), unless told
         # otherwise, as `configure` does for a path: study.json then records it beside the values.
-        for name, value in load_gains_structure(args.gains).items():
+        for name, value in load_gains_structure(path).items():
             if getattr(args, name) is None:
                 setattr(args, name, ("on" if value else "off") if name == "smith_filter" else value)
-        args.gains = load_gains_file(args.gains, args.scheme)  # the values, so that study.json holds them
     fam, fields = _scenario(args)
     if args.force_sensor is not None:
         fields["force_sensor"] = args.force_sensor
