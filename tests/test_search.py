@@ -75,6 +75,8 @@ def test_typical_normalisers_are_the_median_of_the_members_that_did_not_diverge(
            "ise_theta1_settled": np.asarray([0.5, 1.5, 1.0, 9.0]), "diverged": np.asarray([0, 0, 0, 1])}  # fmt: skip
     norm = typical_normalisers(aux)
     assert float(norm.ise_theta1) == 3.0 and float(norm.ise_f) == 4.0 and float(norm.ise_theta1_settled) == 1.0
+    # strongly typed, as normalisers_of's: one program of the objective for both
+    assert [str(jax.typeof(v)) for v in norm] == ["float64[]"] * 3
     assert typical_normalisers({**aux, "diverged": np.ones(4)}) is None
 
 

@@ -16,6 +16,7 @@ It uses JAX's public monitoring hooks (`jax.monitoring`) and the DEBUG line that
 import contextlib
 import dataclasses
 import logging
+import threading
 import time
 
 _TRACE = "/jax/core/compile/jaxpr_trace_duration"
@@ -34,6 +35,7 @@ class Program:
     lower_s: float = 0.0
     compile_s: float = 0.0
     cached: bool = False  # loaded from the persistent cache (compile_s is then the load)
+    ahead: bool = False  # compiled on legjax.ahead's worker thread, while the run computed (phase: the run's then)
 
     @property
     def total_s(self) -> float:
@@ -72,25 +74,29 @@ class RunProfile:
         self.phases: dict[str, float] = {}  # name → wall seconds, summed over its entries, in first-entry order
         self.programs: list[Program] = []
         self._phase = "(outside a phase)"
-        self._open: dict[str, Program] = {}
+        self._open: dict[tuple, Program] = {}  # (thread, name) → the program being traced, lowered, compiled
         self._shapes: dict[str, str] = {}
-        self._hit = False
+        self._hit: dict[int, bool] = {}  # per thread
         self._handler = _ShapesHandler(self)
         self._started = None
+        self.notes: list[str] = []  # lines for the end of the table (and "notes" in the JSON)
 
     # JAX reports a program's trace, then its lowering, then its compilation, each with its name.
     def _listen(self, event: str, seconds: float, **kwargs) -> None:
+        thread = threading.current_thread()
         if event == _CACHE_HIT:
-            self._hit = True
+            self._hit[thread.ident] = True
             return
         if event not in (_TRACE, _LOWER, _COMPILE):
             return
+        from legjax.ahead import THREAD_NAME
+
         name = str(kwargs.get("fun_name", "?"))
         key = name.removeprefix("jit(").removesuffix(")")
-        program = self._open.get(key)
+        program = self._open.get((thread.ident, key))
         if program is None or (event == _TRACE and program.trace_s) or program.compile_s:
-            program = Program(key, self._phase)
-            self._open[key] = program
+            program = Program(key, self._phase, ahead=thread.name == THREAD_NAME)
+            self._open[(thread.ident, key)] = program
             self.programs.append(program)
         if event == _TRACE:
             program.trace_s += seconds
@@ -98,9 +104,9 @@ class RunProfile:
             program.lower_s += seconds
         else:
             program.compile_s += seconds
-            program.cached, self._hit = self._hit, False
+            program.cached = self._hit.pop(thread.ident, False)
             program.shapes = self._shapes.pop(name, self._shapes.pop(key, ""))
-            self._open.pop(key, None)
+            self._open.pop((thread.ident, key), None)
 
     def __enter__(self):
         import jax.monitoring
@@ -140,15 +146,21 @@ class RunProfile:
             "phases": [{"phase": name, "seconds": seconds} for name, seconds in self.phases.items()],
             "programs": [dataclasses.asdict(p) | {"total_s": p.total_s} for p in self.programs],
             "total_s": getattr(self, "total_s", None),
+            "notes": self.notes,
         }
 
     def table(self) -> str:
         """The phases with their compile share, then the programs that cost ≥ MIN_SECONDS, costliest first."""
         lines = [f"{'phase':34s} {'wall s':>8s} {'programs':>9s} {'trace s':>8s} {'lower s':>8s} {'compile s':>10s}"]
+        def row(name, seconds, mine):
+            return (f"{name:34s} {seconds:8.1f} {len(mine):9d} {sum(p.trace_s for p in mine):8.1f} "
+                    f"{sum(p.lower_s for p in mine):8.1f} {sum(p.compile_s for p in mine):10.1f}")  # fmt: skip
+
         for name, seconds in self.phases.items():
-            mine = [p for p in self.programs if p.phase == name]
-            lines.append(f"{name:34s} {seconds:8.1f} {len(mine):9d} {sum(p.trace_s for p in mine):8.1f} "
-                         f"{sum(p.lower_s for p in mine):8.1f} {sum(p.compile_s for p in mine):10.1f}")  # fmt: skip
+            lines.append(row(name, seconds, [p for p in self.programs if p.phase == name and not p.ahead]))
+        ahead = [p for p in self.programs if p.ahead]
+        if ahead:  # no wall time of its own: the worker ran while the phases above did
+            lines.append(row("compiled ahead (worker thread)", float("nan"), ahead).replace("     nan", "       —"))
         lines.append(f"{'whole run':34s} {getattr(self, 'total_s', float('nan')):8.1f} {len(self.programs):9d} "
                      f"{sum(p.trace_s for p in self.programs):8.1f} {sum(p.lower_s for p in self.programs):8.1f} "
                      f"{sum(p.compile_s for p in self.programs):10.1f}")  # fmt: skip
@@ -157,7 +169,8 @@ class RunProfile:
         lines += ["", f"{'program':28s} {'phase':26s} {'trace':>6s} {'lower':>6s} {'compile':>8s}  shapes"]
         for p in big:
             compiled = f"{p.compile_s:7.2f}{'c' if p.cached else ' '}"
-            lines.append(f"{p.name[:28]:28s} {p.phase[:26]:26s} {p.trace_s:6.2f} {p.lower_s:6.2f} {compiled:>8s}  {p.shapes}")
+            phase = ("ahead, in " if p.ahead else "") + p.phase
+            lines.append(f"{p.name[:28]:28s} {phase[:26]:26s} {p.trace_s:6.2f} {p.lower_s:6.2f} {compiled:>8s}  {p.shapes}")
         lines.append(f"(+ {len(small)} programs under {MIN_SECONDS:g} s each, {sum(p.total_s for p in small):.2f} s in all; "
-                     "'c': loaded from the compilation cache)")  # fmt: skip
-        return "\n".join(lines)
+                     "'c': loaded from the compilation cache; 'ahead, in': compiled on the worker thread during that phase)")  # fmt: skip
+        return "\n".join(lines + self.notes)

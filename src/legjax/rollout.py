@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 
 from legjax import delay as delay_line
+from legjax.ahead import precompilable
 from legjax.config import LADRC_SCHEMES, Config, Params, strongly_typed, validate
 from legjax.controllers.ladrc import controller_gains, ladrc_control, leso_discrete, leso_update
 from legjax.controllers.mpc import mpc_torque
@@ -515,7 +516,7 @@ def _check_environment() -> None:
     warn_environment(stacklevel=3)
 
 
-@functools.partial(jax.jit, static_argnums=(0, 3))
+@precompilable(static_argnums=(0, 3))
 def _rollout(config: Config, params: Params, key: jax.Array, checkpoint: int | None = None) -> Trajectory:
     step, state, inputs = closed_loop(config, params, key)
     state = batched_like(state, params, key)
@@ -563,6 +564,11 @@ def default_checkpoint(config: Config) -> int:
 def check_checkpoint(checkpoint) -> None:
     if checkpoint is not None and (isinstance(checkpoint, bool) or not isinstance(checkpoint, int) or checkpoint < 1):
         raise ValueError(f"checkpoint={checkpoint!r} must be None or a positive number of steps")
+
+
+def rollout_program(config: Config, params: Params, key: jax.Array | None = None, *, checkpoint: int | None = None) -> tuple:
+    """(function, *arguments) of the program `rollout` compiles for these arguments, for `legjax.ahead`."""
+    return (_rollout, config, strongly_typed(params), jax.random.PRNGKey(0) if key is None else key, checkpoint)
 
 
 def rollout(config: Config, params: Params, key: jax.Array | None = None, *, checkpoint: int | None = None) -> Trajectory:

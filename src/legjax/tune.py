@@ -25,6 +25,7 @@ from legjax._cli import (
     add_scenario_arguments,
     announce_float64,
     check_out_dir,
+    cpu_count,
     fail,
     add_cache_argument,
     start_jax,
@@ -102,6 +103,9 @@ def _parser() -> ArgumentParser:
     p.add_argument("--profile", action="store_true",
                    help="print where the run's time went: each phase's wall time and every program compiled (also in profile.json)")
     add_cache_argument(p)
+    p.add_argument("--no-compile-ahead", action="store_true",
+                   help="compile each program when the run first needs it, instead of compiling the later phases' programs on a "
+                        "second thread while the run computes (legjax.ahead; on by default where there are 2 or more cores)")  # fmt: skip
     from legjax.cluster import add_cluster_arguments
 
     add_cluster_arguments(p)  # the population's scoring and refinement, shared out over the processes
@@ -317,7 +321,10 @@ def _main(argv: list[str] | None) -> int:
         return _population_share(tuner)
     say = _Say(args.quiet, tuner.notes)
     try:
-        code = _run(tuner, out, run_id, resume=args.resume is not None, force=args.force, say=say, argv=argv, inner=inner)
+        with _compile_ahead(args, multi) as ahead:
+            code = _run(tuner, out, run_id, resume=args.resume is not None, force=args.force, say=say, argv=argv, inner=inner, ahead=ahead)
+        if ahead is not None and _PROFILE is not None:
+            _PROFILE.notes.append(ahead.summary())
         _finish_profile(out, code)
         return code
     except ValueError as err:  # found at the start of the search (every starting point diverges)
@@ -330,6 +337,16 @@ def _main(argv: list[str] | None) -> int:
         hint = f"; continue with --resume {out}" if resumable else ""
         print(f"{PROG}: interrupted before the run finished{hint}", file=sys.stderr)
         return 130
+
+
+def _compile_ahead(args, multi):
+    """The run's CompileAhead (legjax.ahead), or a context that yields None: with --no-compile-ahead,
+    on one core (the worker would take the core the run computes on) and in a multi-process run."""
+    from legjax.ahead import CompileAhead
+
+    if args.no_compile_ahead or multi is not None or cpu_count() < 2:
+        return contextlib.nullcontext()
+    return CompileAhead()
 
 
 def _start_profile(enabled: bool) -> None:
@@ -396,8 +413,9 @@ def _searches_population(tuner, searches: bool) -> None:
     cluster.broadcast(np.asarray(searches and tuner.options.starts > 1))
 
 
-def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, say: _Say, argv: list[str], inner=None) -> int:
-    """The run in `out`; `inner`: the Tuner of the cascade's inner loop, tuned first (--inner-first)."""
+def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, say: _Say, argv: list[str], inner=None, ahead=None) -> int:
+    """The run in `out`; `inner`: the Tuner of the cascade's inner loop, tuned first (--inner-first);
+    `ahead`: a legjax.ahead.CompileAhead that compiles the later phases' programs meanwhile."""
     from legjax.io import temporaries, write_csv, write_json
     from legjax.tuning import checkpoint
 
@@ -421,6 +439,7 @@ def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, say: _Say,
             state = TrainState.from_json(state_json)
             tuner.restore(state)
             say(f"legjax.tune: resuming {out} at step {state.step}")
+        _submit_ahead(ahead, tuner, 0 if state_json is None else state.step)
     else:
         check_out_dir(out, force)  # again: with --distributed, only now is it known which process is 0
         created = not out.exists()
@@ -430,8 +449,13 @@ def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, say: _Say,
                 path.unlink(missing_ok=True)
         command = " ".join(["python -m legjax.tune"] + [shlex.quote(a) for a in argv])
         if inner is not None:
+            if ahead is not None:  # the inner loop's programs after its first, then the cascade's (the same types)
+                ahead.submit_all(inner.programs()[1:] + tuner.programs())
             tuner = _inner_stage(tuner, inner, out, say)
             options = tuner.options
+            _submit_ahead(ahead, tuner, None)
+        else:
+            _submit_ahead(ahead, tuner, 0)
         write_json(out / "run.json", {"format": RUN_FORMAT, "run_id": run_id, "command": command, "options": _options_to_json(options)})
         _searches_population(tuner, True)
         try:
@@ -473,6 +497,19 @@ def _run(tuner, out: Path, run_id: str, *, resume: bool, force: bool, say: _Say,
     if state.stopped_early:
         say(f"legjax.tune: stopped early at step {state.step}: no improvement for {options.patience} steps")
     return _finish(tuner, state, out, time.perf_counter() - started, say)
+
+
+def _submit_ahead(ahead, tuner, from_step: int | None) -> None:
+    """Queue in `ahead` the programs the run needs from step `from_step` on (None: none of the
+    steps'), the first one excepted (the run compiles it at once), then the evaluation's; those are
+    made in the worker, as they draw the held-out set."""
+    if ahead is None:
+        return
+    if from_step is not None:
+        ahead.submit_all(tuner.programs(from_step)[1:])
+    from legjax.tuning.evaluation import programs
+
+    ahead.defer(lambda: ahead.submit_all(programs(tuner)))
 
 
 def _inner_stage(tuner, inner, out: Path, say: _Say):

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from legjax.ahead import precompilable
 from legjax.metrics import rollout_metrics
 from legjax.scenarios import ADVERSARY_KNOBS, Family, Knobs, knob_box, settle_time
 
@@ -36,26 +37,53 @@ def _with(knobs: Knobs, values: jax.Array, sizes, template: Knobs) -> Knobs:
     return knobs._replace(**out)
 
 
+def _objective(config, metric: str, t_settle: float, sizes: tuple, params, lo, span, u, key, kn):
+    """(metric, diverged) of the scenario kn with the adversary's knobs at box coordinates u."""
+    from legjax.scenarios import apply
+
+    m = rollout_metrics(config, apply(params, _with(kn, lo + span * u, sizes, kn)), key, t_settle=t_settle)
+    return m[metric], m["diverged"]
+
+
+_STATIC = (0, 1, 2, 3)
+_value = precompilable(jax.jit(_objective, static_argnums=_STATIC), static_argnums=_STATIC)
+_gradient = precompilable(jax.jit(jax.jacfwd(_objective, argnums=7, has_aux=True), static_argnums=_STATIC), static_argnums=_STATIC)
+
+
+def _arguments(config, fam: Family, knobs: Knobs, metric: str):
+    """The static arguments and the box (lo, span) of the adversary's programs."""
+    lo, hi, sizes = _box(fam)
+    dtype = np.asarray(knobs.theta1_0).dtype
+    lo, hi = jnp.asarray(lo, dtype), jnp.asarray(hi, dtype)
+    span = jnp.where(hi > lo, hi - lo, 1.0)
+    return (config, metric, settle_time(config.T), tuple(sizes)), lo, span
+
+
+def programs(config, params, fam: Family, keys, knobs: Knobs, metric: str = "ise_theta1_settled") -> list[tuple]:
+    """(function, *arguments) of the programs `worst_case` compiles, for `legjax.ahead`."""
+    static, lo, span = _arguments(config, fam, knobs, metric)
+    kn = jax.tree_util.tree_map(lambda v: v[0], knobs)
+    u = jnp.zeros(lo.shape, lo.dtype)
+    return [(fn, *static, params, lo, span, u, keys[0], kn) for fn in (_value, _gradient)]
+
+
 def worst_case(config, params, fam: Family, keys, knobs: Knobs, scores: np.ndarray, *, starts: int = 3, steps: int = 8,
                step_size: float = 0.25, metric: str = "ise_theta1_settled", progress=None) -> dict:
     """The worst scenario found from the `starts` highest-scoring sampled scenarios (scores: the
     metric of each, NaN or inf for a diverged one, which is already a worst case and returned as such).
     Returns {"metric", "value", "diverged", "knobs", "start_index", "start_value", "path"}."""
-    from legjax.scenarios import apply, knobs_to_json
+    from legjax.scenarios import knobs_to_json
 
-    lo, hi, sizes = _box(fam)
-    dtype = np.asarray(knobs.theta1_0).dtype
-    lo, hi = jnp.asarray(lo, dtype), jnp.asarray(hi, dtype)
-    span = jnp.where(hi > lo, hi - lo, 1.0)
+    static, lo, span = _arguments(config, fam, knobs, metric)
+    sizes = static[3]
     scores = np.asarray(scores, dtype=np.float64)
-    t_settle = settle_time(config.T)
 
-    def objective(u, key, kn):
-        m = rollout_metrics(config, apply(params, _with(kn, lo + span * u, sizes, kn)), key, t_settle=t_settle)
-        return m[metric], m["diverged"]
+    def grad_fn(u, key, kn):
+        return _gradient(*static, params, lo, span, u, key, kn)
 
-    grad_fn = jax.jit(jax.jacfwd(objective, has_aux=True))
-    value_fn = jax.jit(objective)
+    def value_fn(u, key, kn):
+        return _value(*static, params, lo, span, u, key, kn)
+
     order = np.argsort(np.where(np.isfinite(scores), scores, np.inf))[::-1]
     best = None
     for rank, index in enumerate(order[:starts]):

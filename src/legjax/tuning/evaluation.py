@@ -129,6 +129,36 @@ def evaluate(tuner, tuned_gains, say=None) -> dict:
     return {"rows": rows, "raw": raw, "heldout": heldout, "corners": corners}
 
 
+def programs(tuner) -> list[tuple]:
+    """(function, *arguments) of the programs `report.held_out` and `evaluate` compile (one per
+    variant for both sets, the paper scenario's), the adversary's and the figure's, for
+    `legjax.ahead`; the start's gains stand in for the tuned ones."""
+    from legjax.rollout import rollout_program
+    from legjax.scenarios import apply
+    from legjax.studies.adversary import programs as adversary_programs
+    from legjax.tuning.objective import EVALUATION_CHUNK
+    from legjax.tuning.optimize import heldout_batch, keys_of
+
+    options = tuner.options
+    heldout = heldout_batch(options)
+    chunk = jax.tree_util.tree_map(lambda v: v[:EVALUATION_CHUNK], heldout)
+    if not options.scenario_varies:  # held_out's program alone (the conditions build Configs of their own)
+        return [(batch_metrics_jit, tuner.config, tuner.params, chunk)]
+    found = variants(tuner, tuner.params.gains)
+    corners = corner_batch(options.seed, np.asarray(heldout.knobs.theta1_0).dtype)  # the same program as a chunk of 64 held-out
+    out = [(batch_metrics_jit, config, params, batch) for config, params in found.values() for batch in (chunk, corners)]
+    config, params = dataclasses.replace(options, scenario="paper", knobs=()).setup(options.T)
+    out.append((batch_metrics_jit, config, params._replace(gains=tuner.params.gains), keys_of(list(range(16)))))
+    if options.adversary:
+        out += adversary_programs(tuner.config, tuner.params, options.family, heldout.keys, heldout.knobs)
+    knobs = jax.tree_util.tree_map(lambda v: v[0], heldout.knobs)
+    for label in ("Table 2, ideal force sensing", "tuned"):  # tune._plot_scenario's two rollouts
+        if label in found:
+            config, params = found[label]
+            out.append(rollout_program(config, apply(params, knobs), heldout.keys[0]))
+    return out
+
+
 FLOOR_LABEL = "force floor (any causal controller)"
 
 

@@ -12,13 +12,13 @@ the tuning space. The training rollouts are PRNG keys, a PlantBatch (mismatched 
 ScenarioBatch (MODEL.md §9 scenarios, `legjax.scenarios`).
 """
 
-import functools
 import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
+from legjax.ahead import precompilable
 from legjax.config import Config, Params
 from legjax.metrics import rollout_metrics
 from legjax.rollout import default_checkpoint
@@ -85,7 +85,7 @@ def batch_metrics(config: Config, params: Params, keys, checkpoint: int | None =
 
 
 # Compiled once per (Config, checkpoint) and batch shape, whatever the gains, keys or tuner instance.
-batch_metrics_jit = jax.jit(batch_metrics, static_argnums=(0, 3))
+batch_metrics_jit = precompilable(jax.jit(batch_metrics, static_argnums=(0, 3)), static_argnums=(0, 3))
 
 EVALUATION_CHUNK = 64  # rollouts per call of `chunked_batch_metrics`: the corner set's size
 
@@ -199,7 +199,7 @@ def _loss(config: Config, space: TuningSpace, weights: Weights, aggregate: Aggre
     return value, aux
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3, 4))
+@precompilable(static_argnums=(0, 1, 2, 3, 4))
 def _evaluate(config: Config, space: TuningSpace, weights: Weights, aggregate: Aggregate, mode: str, params: Params, keys, norm, phi):
     if mode == "reverse":
         checkpoint = default_checkpoint(config)
@@ -208,12 +208,12 @@ def _evaluate(config: Config, space: TuningSpace, weights: Weights, aggregate: A
     return jax.jacfwd(lambda p: _loss(config, space, weights, aggregate, None, params, keys, norm, p), has_aux=True)(phi)
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
+@precompilable(static_argnums=(0, 1, 2, 3))
 def _population_losses(config: Config, space: TuningSpace, weights: Weights, aggregate: Aggregate, params: Params, keys, norm, phis):
     return jax.vmap(lambda phi: _loss(config, space, weights, aggregate, None, params, keys, norm, phi)[1])(phis)
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3, 4))
+@precompilable(static_argnums=(0, 1, 2, 3, 4))
 def _population_evaluate(config: Config, space: TuningSpace, weights: Weights, aggregate: Aggregate, mode: str, params: Params, keys, norm, phis):
     return jax.vmap(lambda phi: _evaluate(config, space, weights, aggregate, mode, params, keys, norm, phi))(phis)
 
@@ -243,6 +243,20 @@ class Objective(NamedTuple):
     def gradients(self, phis):
         """(gradient, aux) of each row of phis."""
         return _population_evaluate(self.config, self.space, self.weights, self.aggregate, self.mode, self.params, self.keys, self.norm, phis)
+
+    def programs(self, phi, population: tuple[int, int] | None = None) -> list[tuple]:
+        """(function, *arguments) of the programs this objective compiles, for `legjax.ahead`: with
+        population = (starts, keep), a population search's (score the starts, refine the kept),
+        then the descent's. phi stands in for a point by its type."""
+        static = (self.config, self.space, self.weights, self.aggregate)
+        dynamic = (self.params, self.keys, self.norm)
+        out = []
+        if population is not None:
+            starts, keep = population
+            out.append((_population_losses, *static, *dynamic, jnp.zeros((starts,) + phi.shape, phi.dtype)))
+            out.append((_population_evaluate, *static, self.mode, *dynamic, jnp.zeros((keep,) + phi.shape, phi.dtype)))
+            out.append((_population_losses, *static, *dynamic, jnp.zeros((keep,) + phi.shape, phi.dtype)))
+        return out + [(_evaluate, *static, self.mode, *dynamic, phi)]
 
 
 def make_objective(config: Config, params: Params, space: TuningSpace, keys: jax.Array, weights: Weights, norm: Normalisers,

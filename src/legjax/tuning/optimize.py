@@ -552,6 +552,24 @@ class Tuner:
         m = self.baseline_metrics[1]
         return float(aggregate_losses(loss_from_metrics(m, self.weights, self.norms[1]), m["diverged"], Aggregate.parse(self.options.aggregate)))
 
+    def programs(self, from_step: int = 0) -> list[tuple]:
+        """(function, *arguments) of the programs a run of this tuner compiles from step `from_step`
+        on (0: the population search too), in the order it first calls them, for
+        `legjax.ahead.CompileAhead`. The arguments stand in by type: the start's gains and φ,
+        normalisers of ones."""
+        o = self.options
+        phi = jnp.asarray(self.space.encode(self.params.gains))
+        one = jnp.ones((), dtype=phi.dtype)
+        out = []
+        for stage in sorted({self.stage(from_step), self.stage(o.steps - 1)}):
+            config, params = self._setup(stage)
+            out.append((batch_metrics_jit, config, params, self.train_keys))  # the start's metrics: the normalisers
+            objective = make_objective(config, params, self.space, self.train_keys, self.weights, Normalisers(one, one, one),
+                                       o.mode, Aggregate.parse(o.aggregate))  # fmt: skip
+            population = (o.starts, min(o.keep, o.starts)) if from_step == 0 and stage == self.stage(0) and o.starts > 1 else None
+            out += objective.programs(phi, population)
+        return out
+
     def initial(self, say: Callable[[str], None] | None = None) -> tuple[TrainState, Any]:
         """The state before the first step: at Table 2, or (with starts > 1) at the best point of the
         multi-start search on the first stage's loss."""

@@ -54,12 +54,16 @@ def _score(aux) -> np.ndarray:
 
 def typical_normalisers(aux) -> Normalisers | None:
     """The median, over the members none of whose rollouts diverged, of their mean ISEs: the loss's
-    scale when the Table 2 start itself diverges (None if every member diverges)."""
+    scale when the Table 2 start itself diverges (None if every member diverges). Strongly typed,
+    as `objective.normalisers_of`'s are: the objective's programs are the same for both
+    (a weak scalar compiled every population program a second time, and kept `legjax.ahead`'s
+    from being used)."""
     ok = (np.asarray(aux["diverged"]) == 0) & np.isfinite(np.asarray(aux["ise_theta1"])) & np.isfinite(np.asarray(aux["ise_f_smooth"]))
     if not np.any(ok):
         return None
     floor = 1e-12
-    return Normalisers(*(jnp.asarray(max(float(np.median(np.asarray(aux[name])[ok])), floor))
+    dtype = np.asarray(aux["ise_theta1"]).dtype
+    return Normalisers(*(jnp.asarray(max(float(np.median(np.asarray(aux[name])[ok])), floor), dtype=dtype)
                          for name in ("ise_theta1", "ise_f_smooth", "ise_theta1_settled")))  # fmt: skip
 
 
