@@ -169,9 +169,9 @@ class CompileAhead:
     def before_call(self, key) -> None:
         """Called by a precompilable call before it runs: a queued program is taken out of the queue
         (the call compiles it), a running one is waited for. (Compiling the queue's next programs
-        on this thread while it waits was tried: two XLA compiles at once finish only about 15 %
-        sooner than one after the other on this 2-core machine, each already using about 1.4 cores,
-        and the main job took 346 s against 320 s; docs/performance.md.)"""
+        on this thread while it waits was tried: on a 2-core machine two XLA compiles at once
+        finish no sooner than one after the other, each already using about 1.4 cores, and the
+        main job took 346 s against 320 s; docs/performance.md, "Compiling ahead".)"""
         with self._cv:
             job = self._jobs.get(key)
             if job is None or job.state in ("done", "taken"):
