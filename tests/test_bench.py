@@ -24,11 +24,18 @@ def test_quick_bench_produces_every_figure(tmp_path):
     for T in f["grad_T"]:
         assert f[f"grad_loss_T{T:g}_s"] > 0 and f[f"grad_reverse_T{T:g}_s"] > 0 and f[f"grad_reverse_T{T:g}_temp_mb"] > 0
     assert f[f"grad_forward_T{f['grad_T'][-1]:g}_s"] > 0
+    # the tuner's own problem (smc's recommended options: K_p, K_f, Δ; one 3 s stage): both modes and the loss,
+    # and the issue-25 target computed from them
+    assert f["default_grad_T"] == [3.0] and f["default_grad_params"] == 4 and f["default_grad_mode"] == "forward"
+    for name in ("loss", "forward", "reverse"):
+        assert f[f"default_grad_{name}_T3_s"] > 0 and f[f"default_grad_{name}_T3_compile_s"] > 0
+    target = next(t for t in report["targets"] if "tuner's own gradient" in t["target"])
+    assert target["value"] == f["default_grad_forward_T3_s"] / f["default_grad_loss_T3_s"] and target["limit"] == 3.0
     if report["versions"]["numba"] is not None:
         assert f["numba_max_abs_dtheta1"] < 1e-9 and f["numba_batch_steps_per_s"] > 0
     if report["versions"]["scipy"] is not None:
         assert f["solve_ivp_max_abs_dtheta1"] < 1e-6  # RK45, one step per dt: not the same integrator
-    assert len(report["targets"]) == 7 and all("met" in t for t in report["targets"])
+    assert len(report["targets"]) == 9 and all("met" in t for t in report["targets"])
     assert report["machine"]["cores"] >= 1 and report["dtype"] == "float64"
     # The table printed on stdout has a row per figure and a row per target.
     rows = [line for line in proc.stdout.splitlines() if line.startswith("| ")]

@@ -40,6 +40,10 @@ def main(argv: list[str] | None = None) -> int:
     figures.update(suite.rollout_figures(setup, log))
     figures.update(suite.peer_figures(setup, log))
     figures.update(suite.gradient_figures(setup, log))
+    if args.quick:  # the tuner's own sp problem is minutes of compiling: smc's, one short stage
+        figures.update(suite.default_gradient_figures("smc", log, repeats=1, T=3.0, short_T=3.0, short_steps=0))
+    else:
+        figures.update(suite.default_gradient_figures("sp", log))
     rows, targets = report.table(figures, setup)
     print(report.markdown(rows, targets, setup, suite.machine()))
     if args.json is not None:

@@ -37,13 +37,32 @@ def table(f: dict, setup: Setup) -> tuple[list[dict], list[dict]]:
                 continue
             s = f[f"grad_{mode}_T{T_grad:g}_s"]
             rows.append(_row(f"{f['grad_scheme']} loss gradient, {mode} mode, T = {T_grad:g} s", "s", s, note=f"{s / loss:.2f}× the loss ({loss:.3g} s); {f[f'grad_{mode}_T{T_grad:g}_temp_mb']:.2g} MB XLA temp"))
+    default_targets = []
+    if "default_grad_T" in f:  # the tuner's own problem (issue 25): its default set, both modes
+        d = f["default_grad_scheme"]
+        what = f"{f['default_grad_params']} leaves, {f['default_grad_batch']} {f['default_grad_scenario']} scenarios"
+        for T_grad in f["default_grad_T"]:
+            loss = f[f"default_grad_loss_T{T_grad:g}_s"]
+            for mode in ("forward", "reverse"):
+                s = f[f"default_grad_{mode}_T{T_grad:g}_s"]
+                default = " (the tuner's default)" if mode == f["default_grad_mode"] else ""
+                rows.append(_row(f"{d} tuner's own gradient, {mode} mode{default}, T = {T_grad:g} s", "s", s,
+                                 note=f"{what}; {s / loss:.2f}× its loss ({loss:.3g} s); {f[f'default_grad_{mode}_T{T_grad:g}_temp_mb']:.2g} MB XLA temp; "
+                                      f"compile {f[f'default_grad_{mode}_T{T_grad:g}_compile_s']:.1f} s"))  # fmt: skip
+        T_lo, T_hi, mode = f["default_grad_T"][0], f["default_grad_T"][-1], f["default_grad_mode"]
+        default_targets = [
+            {"target": f"{d} tuner's own gradient ({mode} mode, {what}) ≤ 3× its loss, T = {T_hi:g} s (issue 25)",
+             "value": f[f"default_grad_{mode}_T{T_hi:g}_s"] / f[f"default_grad_loss_T{T_hi:g}_s"], "limit": 3.0, "better": "lower"},
+            {"target": f"its memory from T = {T_lo:g} to {T_hi:g} s grows less than 3×",
+             "value": f[f"default_grad_{mode}_T{T_hi:g}_temp_mb"] / f[f"default_grad_{mode}_T{T_lo:g}_temp_mb"], "limit": 3.0, "better": "lower"},
+        ]  # fmt: skip
     schemes = {k.removeprefix("compile_").removesuffix("_s"): v for k, v in f.items() if k.startswith("compile_")}
     slowest = max(schemes, key=schemes.get)
     rows.append(_row("compile one rollout, slowest scheme", "s", schemes[slowest], numba=f.get("numba_compile_s", NA) if has_numba else NA,
                      note=f"{slowest}; " + ", ".join(f"{k} {v:.1f}" for k, v in schemes.items())))
     batch = {k: v for k, v in f.items() if k.endswith("_batch_compile_s") and not k.startswith("numba")}
     rows.append(_row("compile a sharded batch, slowest", "s", max(batch.values()), numba=f.get("numba_batch_compile_s", NA) if has_numba else NA, note=max(batch, key=batch.get).removesuffix("_batch_compile_s")))
-    grads = {k: v for k, v in f.items() if k.startswith("grad_") and k.endswith("_compile_s")}
+    grads = {k: v for k, v in f.items() if k.startswith(("grad_", "default_grad_")) and k.endswith("_compile_s")}
     rows.append(_row("compile a loss gradient, slowest", "s", max(grads.values()), note=max(grads, key=grads.get).removesuffix("_compile_s")))
 
     T_lo, T_hi = f["grad_T"][0], f["grad_T"][-1]
@@ -58,6 +77,7 @@ def table(f: dict, setup: Setup) -> tuple[list[dict], list[dict]]:
          "value": f[f"grad_{mode}_T{T_hi:g}_s"] / f[f"grad_loss_T{T_hi:g}_s"], "limit": 4.0, "better": "lower"},
         {"target": f"its memory from T = {T_lo:g} to {T_hi:g} s grows less than 3×", "value": mem_hi / mem_lo, "limit": 3.0, "better": "lower"},
         {"target": "compile time of any scheme's rollout < 10 s", "value": schemes[slowest], "limit": 10.0, "better": "lower"},
+        *default_targets,
     ]  # fmt: skip
     for t in targets:
         v = t["value"]

@@ -263,3 +263,35 @@ def gradient_figures(setup: Setup, log) -> dict:
     out["grad_params"] = int(phi.shape[0])
     out["grad_default_mode"] = TuneOptions(setup.grad_scheme).mode
     return out
+
+
+def default_gradient_figures(scheme: str, log, repeats: int = 5, **overrides) -> dict:
+    """The tuner's own problem for `scheme` as the command line sets it up (TuneOptions.recommended:
+    for sp the `realistic` family, 8 scenarios, its default leaves) at the horizon of each stage: the
+    loss (the objective's population program on one row), the gradient in the tuner's default mode
+    and in the other, each with its compile time (lower + compile), its time and XLA's temporary
+    memory. The gradient programs are the ones `legjax.tune` runs (Objective.programs). overrides:
+    TuneOptions fields (--quick's short horizon)."""
+    from legjax.tuning.optimize import TuneOptions, Tuner
+
+    options = TuneOptions.recommended(scheme, **overrides)
+    tuner = Tuner(options)
+    phi = jnp.asarray(tuner.space.encode(tuner.params.gains))
+    out = {"default_grad_scheme": scheme, "default_grad_params": int(phi.shape[0]), "default_grad_batch": options.batch,
+           "default_grad_mode": options.mode, "default_grad_T": [], "default_grad_scenario": options.scenario}  # fmt: skip
+    for stage in sorted({tuner.stage(0), tuner.stage(options.steps - 1)}):
+        T = tuner.horizon(stage)
+        out["default_grad_T"].append(T)
+        objective = tuner.objective(stage)
+        programs = {"loss": objective.programs(phi, (1, 1))[0]}
+        for mode in ("forward", "reverse"):
+            programs[mode] = objective._replace(mode=mode).programs(phi)[-1]
+        for name, (fn, *args) in programs.items():
+            compiled, c = compile_time(fn, *args)
+            tag = f"default_grad_{name}_T{T:g}"
+            out[f"{tag}_compile_s"] = c
+            out[f"{tag}_temp_mb"] = temp_memory_mb(compiled)
+            out[f"{tag}_s"] = median_time(lambda fn=fn, args=args: fn(*args), repeats)
+            log(f"{scheme} tuner's own loss ({options.scenario}, {options.batch} scenarios, {phi.shape[0]} leaves), T = {T:g} s: "
+                f"{name} {out[f'{tag}_s']:.2f} s, {out[f'{tag}_temp_mb']:.0f} MB temp (compile {c:.1f} s)")  # fmt: skip
+    return out
