@@ -166,3 +166,19 @@ def test_the_evaluations_programs_are_the_ones_it_compiles():
             rollout(tuner.config, apply(tuner.params, knobs), heldout.keys[0])  # tune._plot_scenario's
     assert {p.name for p in prof.programs if p.ahead} >= names  # what was compiled ahead …
     assert _compiled_on_main(prof, names) == []  # … is all the evaluation needed
+
+
+def test_an_interrupted_run_says_why_it_waits_for_the_worker(capsys):
+    from legjax.tune import _closing_ahead
+
+    gate = threading.Event()
+    fn = _Gated(gate)
+    with CompileAhead() as ahead:
+        ahead.submit(fn, jnp.zeros(3))
+        assert fn.lowering.wait(30) and ahead.busy
+        _closing_ahead(ahead)
+        gate.set()
+    _closing_ahead(ahead)  # idle now: nothing to say
+    _closing_ahead(None)
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 1 and "waiting for the program being compiled ahead" in lines[0] and "--no-compile-ahead" in lines[0]

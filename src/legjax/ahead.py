@@ -160,6 +160,11 @@ class CompileAhead:
                 self._queue.append(_Job(None, (), {}, None, build=build))
                 self._cv.notify()
 
+    @property
+    def busy(self) -> bool:
+        """Whether the worker is compiling now (close() then waits for that compile to end)."""
+        return self._busy
+
     def join(self) -> None:
         """Wait until the worker has nothing left to do (for tests and measurements)."""
         with self._cv:

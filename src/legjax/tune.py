@@ -322,7 +322,13 @@ def _main(argv: list[str] | None) -> int:
     say = _Say(args.quiet, tuner.notes)
     try:
         with _compile_ahead(args, multi) as ahead:
-            code = _run(tuner, out, run_id, resume=args.resume is not None, force=args.force, say=say, argv=argv, inner=inner, ahead=ahead)
+            try:
+                code = _run(tuner, out, run_id, resume=args.resume is not None, force=args.force, say=say, argv=argv, inner=inner, ahead=ahead)
+            except KeyboardInterrupt:
+                _closing_ahead(ahead)
+                raise
+            if code == 130:
+                _closing_ahead(ahead)
         if ahead is not None and _PROFILE is not None:
             _PROFILE.notes.append(ahead.summary())
         _finish_profile(out, code)
@@ -347,6 +353,13 @@ def _compile_ahead(args, multi):
     if args.no_compile_ahead or multi is not None or cpu_count() < 2:
         return contextlib.nullcontext()
     return CompileAhead()
+
+
+def _closing_ahead(ahead) -> None:
+    """An interrupted run leaves once the worker's current compile ends (XLA cannot stop one): say so."""
+    if ahead is not None and ahead.busy:
+        print(f"{PROG}: waiting for the program being compiled ahead to finish (seconds; --no-compile-ahead avoids this)",
+              file=sys.stderr, flush=True)  # fmt: skip
 
 
 def _start_profile(enabled: bool) -> None:
