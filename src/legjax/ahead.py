@@ -189,21 +189,6 @@ class CompileAhead:
             self.waited += 1
         job.done.wait()
 
-    def _compile(self, job: _Job) -> None:
-        try:
-            if job.build is not None:
-                job.build()
-            else:
-                job.fn.lower(*job.args, **job.kwargs).compile()
-                self.compiled += 1
-        except Exception as err:  # noqa: BLE001 - the run's own call compiles it again and reports the error
-            self.failures.append(f"{getattr(job.fn, '__name__', 'build')}: {type(err).__name__}: {err}")
-        finally:
-            with self._cv:
-                job.state = "done"
-                self._cv.notify_all()
-            job.done.set()
-
     def _work(self) -> None:
         while True:
             with self._cv:
@@ -215,11 +200,19 @@ class CompileAhead:
                 job.state = "running"
                 self._busy = True
             try:
-                self._compile(job)
+                if job.build is not None:
+                    job.build()
+                else:
+                    job.fn.lower(*job.args, **job.kwargs).compile()
+                    self.compiled += 1
+            except Exception as err:  # noqa: BLE001 - the run's own call compiles it again and reports the error
+                self.failures.append(f"{getattr(job.fn, '__name__', 'build')}: {type(err).__name__}: {err}")
             finally:
                 with self._cv:
+                    job.state = "done"
                     self._busy = False
                     self._cv.notify_all()
+                job.done.set()
 
     def summary(self) -> str:
         text = f"compiled ahead: {self.compiled} programs; {self.waited} calls waited for theirs, {self.taken} took theirs from the queue"

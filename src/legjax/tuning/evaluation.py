@@ -102,7 +102,7 @@ def variants(tuner, tuned_gains) -> dict:
 def evaluate(tuner, tuned_gains, say=None) -> dict:
     """The held-out and corner summaries of every variant, the tuned controller's paper-scenario
     numbers under its own force sensing, and the raw held-out metrics of the tuned one."""
-    from legjax.tuning.optimize import heldout_batch, keys_of
+    from legjax.tuning.optimize import heldout_batch
 
     say = say or (lambda text: None)
     options = tuner.options
@@ -116,17 +116,22 @@ def evaluate(tuner, tuned_gains, say=None) -> dict:
             if label == "tuned":
                 raw[name] = {k: np.asarray(v) for k, v in m.items()}
             rows.append({"controller": label, "set": name, **summarise(m)})
-    # The paper's one scenario (its seeds), the tuned structure and force sensing.
-    paper_options = dataclasses.replace(options, scenario="paper", knobs=())
-    config, params = paper_options.setup(options.T)
-    params = params._replace(gains=tuned_gains)
     say(f"legjax.tune: evaluating tuned on the paper scenario ({options.force_sensor} force sensing, 16 seeds)")
-    m = batch_metrics_jit(config, params, keys_of([1000 * options.seed + 500 + i for i in range(16)]))
+    m = batch_metrics_jit(*_paper_scenario(options, tuned_gains))
     rows.append({"controller": "tuned", "set": "paper scenario", **summarise(m)})
     floor = force_floor_row(tuner.config, tuner.params, heldout, options.family)
     if floor is not None:
         rows.append(floor)
     return {"rows": rows, "raw": raw, "heldout": heldout, "corners": corners}
+
+
+def _paper_scenario(options, gains):
+    """(Config, Params, keys) of the paper's one scenario (its 16 held-out seeds) with these gains,
+    in the run's structure and force sensing."""
+    from legjax.tuning.optimize import keys_of
+
+    config, params = dataclasses.replace(options, scenario="paper", knobs=()).setup(options.T)
+    return config, params._replace(gains=gains), keys_of([1000 * options.seed + 500 + i for i in range(16)])
 
 
 def programs(tuner) -> list[tuple]:
@@ -137,7 +142,7 @@ def programs(tuner) -> list[tuple]:
     from legjax.scenarios import apply
     from legjax.studies.adversary import programs as adversary_programs
     from legjax.tuning.objective import EVALUATION_CHUNK
-    from legjax.tuning.optimize import heldout_batch, keys_of
+    from legjax.tuning.optimize import heldout_batch
 
     options = tuner.options
     heldout = heldout_batch(options)
@@ -147,8 +152,7 @@ def programs(tuner) -> list[tuple]:
     found = variants(tuner, tuner.params.gains)
     corners = corner_batch(options.seed, np.asarray(heldout.knobs.theta1_0).dtype)  # the same program as a chunk of 64 held-out
     out = [(batch_metrics_jit, config, params, batch) for config, params in found.values() for batch in (chunk, corners)]
-    config, params = dataclasses.replace(options, scenario="paper", knobs=()).setup(options.T)
-    out.append((batch_metrics_jit, config, params._replace(gains=tuner.params.gains), keys_of(list(range(16)))))
+    out.append((batch_metrics_jit, *_paper_scenario(options, tuner.params.gains)))
     if options.adversary:
         out += adversary_programs(tuner.config, tuner.params, options.family, heldout.keys, heldout.knobs)
     knobs = jax.tree_util.tree_map(lambda v: v[0], heldout.knobs)
