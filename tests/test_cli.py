@@ -145,6 +145,8 @@ ENTRY_POINTS = {
     "legjax.simulate": ("python -m legjax.simulate", [["--scheme", "smc", "--saturation", "lots"], ["--scheme", "smc", "--delay", "1"]]),
     "legjax.mc": ("python -m legjax.mc", [["--scheme", "smc", "--n", "x"], ["--scheme", "smc", "--n", "0"]]),
     "legjax.tune": ("python -m legjax.tune", [["--scheme", "smc", "--mode", "sideways"], ["--scheme", "smc", "--steps", "0"]]),
+    "legjax.margins": ("python -m legjax.margins", [["--scheme", "smc", "--force", "x"], ["--scheme", "ladrc", "--operating-point", "3.14159"],
+                                                    ["--scheme", "mpc", "--break-at", "command"], ["--scheme", "sp", "--predictor-delay", "-1"]]),
     "legjax.bench.__main__": ("python -m legjax.bench", [["--slow"], ["--json", "bench.csv"]]),
     "legjax.bench.qp_solvers": ("python -m legjax.bench.qp_solvers", [["--T", "x"], ["--T", "-1"], ["--repeats", "0"]]),
     "legjax.bench.threshold": ("python -m legjax.bench.threshold", [["--what"], ["--thresholds", "x"], ["--json", "t.txt"]]),

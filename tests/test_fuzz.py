@@ -7,6 +7,7 @@ import pytest
 
 from experiments.reproduce import main as reproduce_main
 from legjax.bench.__main__ import main as bench_main
+from legjax.margins import main as margins_main
 from legjax.mc import main as mc_main
 from legjax.simulate import main as simulate_main
 from legjax.tune import main as tune_main
@@ -30,6 +31,7 @@ GAINS_FILES = {
 COMMANDS = {
     "simulate": (simulate_main, lambda d: ["--scheme", "smc", "--T", "1", "--out", str(d / "run.npz")]),
     "mc": (mc_main, lambda d: ["--scheme", "smc", "--n", "2", "--T", "1", "--out", str(d / "mc")]),
+    "margins": (margins_main, lambda d: ["--scheme", "smc", "--json", str(d / "m.json")]),
 }
 
 

@@ -65,6 +65,8 @@ def _parser() -> ArgumentParser:
                    help="the corner set of MODEL.md §9: 2^5 plants at 1 ± --mismatch times the true delay at D'·(1 ± --delay-mismatch)")
     p.add_argument("--delay-mismatch", type=float, default=None, help="with --corners: the true delays D'·(1 ± r) (default 0.2)")
     p.add_argument("--delay", default=None, help="sensor delay (s) or grid START:STOP:STEP or a,b,c")
+    p.add_argument("--predictor-delay", type=float, default=None,
+                   help="sp: hold the Smith predictor's D' (s) while --delay sets or sweeps the true delay (default: D' = D)")
     p.add_argument("--predictor", default="oracle", choices=PREDICTORS)
     add_saturation_argument(p)
     p.add_argument("--gains", default=None, help="JSON gains file (e.g. a tuning run's gains.json)")
@@ -87,9 +89,10 @@ def _parser() -> ArgumentParser:
 # Options that define the study (recorded in study.json, and taken from it by --resume).
 _STUDY_OPTIONS = ("scheme", "n", "seed", "disturbance", "mismatch", "delay", "predictor", "saturation", "gains", "force_sensor",
                   "force_bandwidth", "horizon", "moves", "interval", "qp_iterations", "T", "dt", "chunk")  # fmt: skip
-# Options recorded since scenarios (a study.json without them is a study without a scenario).
+# Options recorded since scenarios (a study.json without them is a study without a scenario), and --predictor-delay since
+# the margins (without it, D' = D).
 _SCENARIO_OPTIONS = {"scenario": None, "knob": [], "outer_feedback": None, "z0_mode": None, "force_law": None, "corners": False,
-                     "delay_mismatch": None}  # fmt: skip
+                     "delay_mismatch": None, "predictor_delay": None}  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -160,12 +163,12 @@ def _study(args):
         args.chunk = CPU_CHUNK if jax.default_backend() == "cpu" else ACCELERATOR_CHUNK
     config, params = configure(
         args.scheme, disturbance=args.disturbance, T=args.T, dt=args.dt, delay=max(grid) if grid else None,
-        saturation=args.saturation, predictor=args.predictor, gains=args.gains, force_bandwidth=args.force_bandwidth,
+        predictor_delay=args.predictor_delay, saturation=args.saturation, predictor=args.predictor, gains=args.gains, force_bandwidth=args.force_bandwidth,
         scenario=fam, **fields, **rhmpc_options(args),
     )  # fmt: skip
     validate(config, params)
     return Study(config, params, n=args.n, seed=args.seed, mismatch=0.0 if args.corners else args.mismatch, delays=grid,
-                 chunk=args.chunk, scenario=fam, corners=args.corners)  # fmt: skip
+                 chunk=args.chunk, scenario=fam, corners=args.corners, predictor_delay=args.predictor_delay)  # fmt: skip
 
 
 def _scenario(args):

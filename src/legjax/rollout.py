@@ -106,6 +106,25 @@ class LoopState(NamedTuple):
 _BUFFERS = ("sensor_buffer", "predictor_buffer", "control_buffer")
 
 
+class Channels:
+    """How a step reads its delay lines and its θ1 encoder: the rollout's own circular buffers
+    (`legjax.delay`) and the encoder's value as measured. `legjax.linear` passes channels that
+    open them (each read an input of the step, each write an output), so that the linear model is
+    this step's own."""
+
+    def delay(self, name: str, buffer, k, value, delay, dt: float, read_first: bool = False):
+        """Store `value` in line `name` ('sensor', 'predictor' or 'control') and read it `delay` s back."""
+        return delay_line.delay_step(buffer, k, value, delay, dt, read_first=read_first)
+
+    def tap(self, name: str, value):
+        """The value of signal `name` as it is passed on: 'encoder', θ1 as the inner controller
+        measures it; 'command', the LADRC's θ1d* as the SMC receives it."""
+        return value
+
+
+_CHANNELS = Channels()
+
+
 class _Precomputed(NamedTuple):
     """Per-rollout constants, computed once outside the scan, as tuples of scalars."""
 
@@ -276,7 +295,8 @@ def _reference_feedforward(config: Config, params: Params, ref) -> tuple:
     return tuple(k_rf * r for r in theta1_derivatives(params.reference, ref, config.order))
 
 
-def _outer_loop(config: Config, params: Params, pre: _Precomputed, state: LoopState, k: jax.Array, ref, noise=None):
+def _outer_loop(config: Config, params: Params, pre: _Precomputed, state: LoopState, k: jax.Array, ref, noise=None,
+                channels: Channels = _CHANNELS):  # fmt: skip
     """The LADRC loop of Eqs. (24)-(31): measurement, LESO, command and the delayed command.
 
     Returns (u, measurement, next-state updates): u is the SMC's position reference θ1d* (after the
@@ -288,8 +308,8 @@ def _outer_loop(config: Config, params: Params, pre: _Precomputed, state: LoopSt
     sensed = state.sensor[0] if config.sensor else x[0]
     y = sensed
     if state.sensor_buffer.shape[0]:
-        y, nxt["sensor_buffer"] = delay_line.delay_step(state.sensor_buffer, k, sensed, params.sensor_delay, dt,
-                                                         read_first=config.sensor_delay_varies)  # fmt: skip
+        y, nxt["sensor_buffer"] = channels.delay("sensor", state.sensor_buffer, k, sensed, params.sensor_delay, dt,
+                                                 read_first=config.sensor_delay_varies)  # fmt: skip
     if config.sensor:
         nxt["sensor"] = _linear_update(*pre.sensor, state.sensor, x[0])
     if noise is not None:  # the outer sensor's white noise, on the sample the LESO reads
@@ -300,7 +320,7 @@ def _outer_loop(config: Config, params: Params, pre: _Precomputed, state: LoopSt
         y_hat = state.predictor_sensor[0] if config.sensor else source
         y_hat_delayed = y_hat
         if state.predictor_buffer.shape[0]:
-            y_hat_delayed, nxt["predictor_buffer"] = delay_line.delay_step(state.predictor_buffer, k, y_hat, params.predictor_delay, dt)
+            y_hat_delayed, nxt["predictor_buffer"] = channels.delay("predictor", state.predictor_buffer, k, y_hat, params.predictor_delay, dt)
         if config.sensor:
             nxt["predictor_sensor"] = _linear_update(*pre.predictor_sensor, state.predictor_sensor, source)
         if config.sensor:  # k_pv blends the sensed prediction S'(θ̂1) with θ̂1 itself (0: Eq. 30)
@@ -317,7 +337,7 @@ def _outer_loop(config: Config, params: Params, pre: _Precomputed, state: LoopSt
     u_cmd = ladrc_control(params.gains.ladrc, pre.beta_c, state.z, ref.theta1, _reference_feedforward(config, params, ref))
     u = u_cmd
     if state.control_buffer.shape[0]:
-        u, nxt["control_buffer"] = delay_line.delay_step(state.control_buffer, k, u_cmd, params.control_delay, dt)
+        u, nxt["control_buffer"] = channels.delay("control", state.control_buffer, k, u_cmd, params.control_delay, dt)
     # The LESO is driven by the command the LADRC issued (Eq. 24), not by its delayed copy.
     nxt["z"] = leso_update(pre.leso, state.z, u_cmd, measurement)
     if config.scheme == "sp" and config.predictor == "model":
@@ -354,7 +374,8 @@ def _all_finite(values) -> jax.Array:
     return out
 
 
-def _step(config: Config, params: Params, pre: _Precomputed, state: LoopState, inputs) -> tuple[LoopState, Sample]:
+def _step(config: Config, params: Params, pre: _Precomputed, state: LoopState, inputs,
+          channels: Channels = _CHANNELS) -> tuple[LoopState, Sample]:  # fmt: skip
     k, ref = inputs[0], inputs[1]  # the sample index and the references at t_k
     noise = inputs[2] if len(inputs) > 2 else None  # unit normals of this sample (legjax.noise), or None
     d0, d1 = d = disturbance(config.disturbance, params.disturbance, pre.disturbance, k, config.dt, config.load_step)
@@ -365,8 +386,10 @@ def _step(config: Config, params: Params, pre: _Precomputed, state: LoopState, i
     x_measured = x
     if config.sensor_errors:
         x_measured = (x[0] + params.encoder_bias + params.noise.theta1 * noise[0], x[1] + params.noise.dtheta1 * noise[1])
+    x_measured = (channels.tap("encoder", x_measured[0]), x_measured[1])
     if config.scheme in LADRC_SCHEMES:
-        u, measurement, nxt = _outer_loop(config, params, pre, state, k, ref, noise)
+        u, measurement, nxt = _outer_loop(config, params, pre, state, k, ref, noise, channels)
+        u = channels.tap("command", u)  # θ1d* as the SMC receives it (the model predictor's copy is the LADRC's own)
     else:
         u, measurement, nxt = ref.theta1, x[0], {}
     if config.scheme == "rhmpc":

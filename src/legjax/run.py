@@ -70,6 +70,7 @@ def configure(
     T: float = 30.0,
     dt: float = 1e-3,
     delay: float | None = None,
+    predictor_delay: float | None = None,
     control_delay: float = 0.0,
     saturation: bool | float | None = None,
     predictor: str = "oracle",
@@ -81,7 +82,8 @@ def configure(
     """Config and Params for a run, with every value checked (ValueError names the bad one).
 
     delay: the sensor delay D^s in seconds (also the predictor's D'^s); default 2 s for ladrc4
-      and sp, 0 otherwise. control_delay: D^c (s) between the LADRC and the SMC.
+      and sp, 0 otherwise. predictor_delay: sp's D'^s when it differs from the true D^s (a delay
+      error; default `delay`). control_delay: D^c (s) between the LADRC and the SMC.
     saturation: None for the scheme default, False for none, True for ±200 N·m, or a limit in N·m.
     gains: a mapping of every gain of the scheme, or the path of a JSON gains file. For the LADRC
       schemes the length of its ẑ(0) sets the LESO order N (N + 1 components) unless `order` is given.
@@ -97,11 +99,18 @@ def configure(
         if not isinstance(saturation, (int, float)) or not saturation > 0 or saturation != saturation:
             raise ValueError(f"saturation={saturation!r} must be True, False, None or a positive torque limit in N·m")
         limit, saturation = float(saturation), True
-    for name, value in (("delay", delay), ("control_delay", control_delay)):
+    if predictor_delay is not None and scheme != "sp":
+        raise ValueError(f"predictor_delay={predictor_delay!r} applies only to scheme 'sp' (the Smith predictor's D'), not {scheme!r}")
+    if predictor_delay is not None and scenario is not None:
+        raise ValueError(f"predictor_delay={predictor_delay!r} with a scenario: the scenario draws the true delay as D'·delay_factor; "
+                         "give the predictor's D' as delay and the true delay's range as the knob delay_factor")  # fmt: skip
+    for name, value in (("delay", delay), ("predictor_delay", predictor_delay), ("control_delay", control_delay)):
         if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0):
             raise ValueError(f"{name}={value!r} must be a number ≥ 0 (seconds)")
     if delay is not None and "max_delay" not in options and (delay > 0 or scheme in ("ladrc4", "sp")):
         options["max_delay"] = float(delay)
+    if predictor_delay is not None:  # the delay lines hold the longer of D and D'
+        options["max_delay"] = max(float(predictor_delay), options.get("max_delay") or nominal_delay(scheme, delay))
     if scenario is not None:
         from legjax.scenarios import config_options
 
@@ -130,6 +139,8 @@ def configure(
     params = default_params(config)
     if delay is not None:
         params = params._replace(sensor_delay=jnp.asarray(float(delay)), predictor_delay=jnp.asarray(float(delay)))
+    if predictor_delay is not None:
+        params = params._replace(predictor_delay=jnp.asarray(float(predictor_delay)))
     params = params._replace(control_delay=jnp.asarray(float(control_delay)))
     if limit is not None:
         params = params._replace(torque_limit=jnp.asarray(limit))

@@ -40,6 +40,8 @@ def _parser() -> ArgumentParser:
     p.add_argument("--T", type=float, default=30.0, help="horizon in s (default 30)")
     p.add_argument("--dt", type=float, default=0.001, help="step in s (default 0.001)")
     p.add_argument("--delay", type=float, default=None, help="sensor delay D^s in s (default 2 for ladrc4/sp, else 0)")
+    p.add_argument("--predictor-delay", type=float, default=None,
+                   help="sp: the Smith predictor's delay D' in s when it differs from the true --delay (default: --delay)")
     p.add_argument("--control-delay", type=float, default=0.0, help="control delay D^c in s between LADRC and SMC (default 0)")
     add_saturation_argument(p)
     p.add_argument("--predictor", default="oracle", choices=PREDICTORS, help="Smith predictor for sp (default oracle)")
@@ -75,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
 
         _seed(args.seed)
         config, params = configure(
-            args.scheme, disturbance=args.disturbance, T=args.T, dt=args.dt, delay=args.delay,
+            args.scheme, disturbance=args.disturbance, T=args.T, dt=args.dt, delay=args.delay, predictor_delay=args.predictor_delay,
             control_delay=args.control_delay, saturation=args.saturation, predictor=args.predictor,
             gains=args.gains, leso=args.leso, force_bandwidth=args.force_bandwidth, scenario=fam,
             **fields, **rhmpc_options(args),

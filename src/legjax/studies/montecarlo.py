@@ -59,6 +59,7 @@ class Study:
     # scenario, None means legjax.scenarios.settle_time(T) (10 s, or T/2 on a shorter horizon)
     scenario: scenarios.Family | None = None  # each sample's knobs drawn from this family (None: no knobs)
     corners: bool = False  # the knobs are the corner set of the scenario's plant and delay factor bounds
+    predictor_delay: float | None = None  # sp: the Smith predictor's D' held while the grid sweeps the true delay; None: D' = D
 
     @property
     def varying(self) -> tuple[str, ...]:
@@ -84,6 +85,12 @@ class Study:
                 raise ValueError(f"delay grid reaches {max(self.delays)!r} s, longer than the horizon T={self.config.T!r} s")
             if max(self.delays) > self.config.max_delay + 1e-12:
                 raise ValueError(f"delay grid reaches {max(self.delays)!r} s beyond Config.max_delay={self.config.max_delay!r} s")
+        if self.predictor_delay is not None:
+            if self.config.scheme != "sp" or self.scenario is not None:
+                raise ValueError(f"predictor_delay={self.predictor_delay!r} applies to scheme 'sp' without a scenario (a scenario draws "
+                                 "the true delay as D'·delay_factor)")  # fmt: skip
+            if not (math.isfinite(self.predictor_delay) and 0 <= self.predictor_delay <= self.config.max_delay + 1e-12):
+                raise ValueError(f"predictor_delay={self.predictor_delay!r} must be a delay in [0, Config.max_delay={self.config.max_delay!r}] s")
         if self.scenario is not None or self.corners:
             self._check_scenario()
         if self.t_settle is not None and not (isinstance(self.t_settle, (int, float)) and 0.0 <= self.t_settle < self.config.T):
@@ -227,8 +234,12 @@ def perturbed_plants(keys: jax.Array, p0: jax.Array, m: float) -> jax.Array:
     return p0[None, :] * jax.vmap(draw)(keys)
 
 
-def _one(config: Config, params: Params, key: jax.Array, p_true: jax.Array, delay: jax.Array, t_settle: float | None) -> dict:
-    params = params._replace(plant=params.plant._replace(p=p_true), sensor_delay=delay, predictor_delay=delay)
+def _one(config: Config, params: Params, key: jax.Array, p_true: jax.Array, delay: jax.Array, t_settle: float | None,
+         predictor_delay: float | None = None) -> dict:  # fmt: skip
+    """One rollout at the true plant p_true and sensor delay `delay`, the predictor's D' = delay
+    unless predictor_delay is given."""
+    params = params._replace(plant=params.plant._replace(p=p_true), sensor_delay=delay,
+                             predictor_delay=delay if predictor_delay is None else jnp.asarray(predictor_delay, delay.dtype))  # fmt: skip
     # No trajectory is kept: the metrics are folded inside the scan, the bands sampled from it.
     return rollout_metrics(config, params, key, t_settle=t_settle, band_stride=BAND_STRIDE)
 
@@ -291,7 +302,7 @@ def make_chunk_fn(study: Study) -> Callable:
         return jax.jit(jax.vmap(functools.partial(_one_scenario, study), in_axes=(0, 0, None, 0)))
 
     def one(key, p_true, delay):
-        return _one(study.config, study.params, key, p_true, delay, study.t_settle)
+        return _one(study.config, study.params, key, p_true, delay, study.t_settle, study.predictor_delay)
 
     return jax.jit(jax.vmap(one, in_axes=(0, 0, None)))
 
@@ -402,6 +413,8 @@ def fingerprint(study: Study) -> str:
     fields = (study.config, study.n, study.seed, study.mismatch, study.delays, study.chunk, study.t_settle)
     if study.scenario is not None:
         fields += (study.scenario, study.corners)
+    if study.predictor_delay is not None:
+        fields += (("predictor_delay", study.predictor_delay),)
     h.update(repr(fields + (BAND_STRIDE, bool(jax.config.jax_enable_x64))).encode())
     for leaf in leaves:
         h.update(f"{leaf.dtype.str}{leaf.shape}".encode())
