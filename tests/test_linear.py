@@ -132,3 +132,21 @@ def test_the_loop_at_the_measurement_is_the_series_of_controller_and_plant(ladrc
     controller = linear.transfer(lin, omega, "measurement", "command")
     plant = linear.transfer(lin, omega, "command", "measurement", closed=("encoder",))
     np.testing.assert_allclose(-controller * plant, linear.loop_response(lin, omega), rtol=1e-10)
+
+
+def test_the_traced_sensitivity_peak_is_the_margins_and_its_derivative_the_finite_differences(ladrc):
+    import jax
+
+    config, params, lin = ladrc
+    omega = np.geomspace(0.01, 60.0, 2000)
+
+    def peak(omega_c):
+        return linear.sensitivity_peaks(config, params._replace(gains=params.gains._replace(omega_c=omega_c)), [0.0], omega)[0]
+
+    w = params.gains.omega_c
+    assert math.isclose(float(jax.jit(peak)(w)), linear.margins(lin).ms, rel_tol=1e-4)  # the grid's max against the refined one
+    h = 1e-5 * float(w)
+    finite_difference = (float(jax.jit(peak)(w + h)) - float(jax.jit(peak)(w - h))) / (2 * h)
+    derivative = float(jax.jit(jax.jacfwd(peak))(w))
+    assert abs(finite_difference) > 1e-5  # ω_c moves the peak
+    assert math.isclose(derivative, finite_difference, rel_tol=1e-5)

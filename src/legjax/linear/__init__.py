@@ -31,7 +31,7 @@ transfer function is L = −Δ_b H, so that 1 + L = 0 is the closed loop's chara
 the unit circle (negative feedback: an increase in what the controller measures lowers what it
 will measure; `frequency.loop_response`). `stability` counts the closed loop's unstable roots by
 the argument principle and computes the margins; `responses` has the time-domain checks against
-the simulator; `interop` the python-control objects. docs/model.md, "Linearised loops and
+the simulator; `robust` the sensitivity peak as a differentiable function of the gains; `interop` the python-control objects. docs/model.md, "Linearised loops and
 margins", says which equilibrium and where the linear model stops holding.
 """
 
@@ -39,11 +39,12 @@ from legjax.linear.frequency import channel_response, delay_response, frequency_
 from legjax.linear.interop import ControlModels, to_control, trajectory_response
 from legjax.linear.model import CHANNELS, Linearization, default_break, linearize, operating_point
 from legjax.linear.responses import equilibrium_rollout, growth_ratio, simulated_delay_boundary, step_response
+from legjax.linear.robust import sensitivity_peaks
 from legjax.linear.stability import Margins, augmented, characteristic, margins, unstable_roots
 
 __all__ = [
     "CHANNELS", "ControlModels", "Linearization", "Margins", "augmented", "channel_response", "characteristic", "default_break",
     "delay_response", "equilibrium_rollout", "frequency_grid", "growth_ratio", "linearize", "loop_response", "margins",
-    "opened_response", "operating_point", "simulated_delay_boundary", "step_response", "to_control", "trajectory_response",
+    "opened_response", "operating_point", "sensitivity_peaks", "simulated_delay_boundary", "step_response", "to_control", "trajectory_response",
     "transfer", "unstable_roots",
 ]  # fmt: skip

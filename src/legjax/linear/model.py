@@ -45,21 +45,6 @@ class Linearization(NamedTuple):
     force: float  # and f_d (N)
 
 
-class _Recorded:
-    """Channels that pass every value through and remember the names in the order the step meets them."""
-
-    def __init__(self):
-        self.names = []
-
-    def delay(self, name, buffer, k, value, delay, dt, read_first=False):
-        self.names.append(_LINE_OF[name])
-        return value, buffer
-
-    def tap(self, name, value):
-        self.names.append(name)
-        return value
-
-
 class _Open:
     """Channels opened: each read returns the external w, each write is recorded in `written`."""
 
@@ -90,19 +75,25 @@ def operating_point(config: Config, params: Params, theta1: float | None = None,
     if abs(math.sin(theta1)) < config.s_min:
         raise ValueError(f"operating point θ1 = {theta1!r} rad is on the kinematic singularity (|sin θ1| = {abs(math.sin(theta1)):.3g} "
                          f"< s_min = {config.s_min}, MODEL.md §3): the force is not observable there; choose |sin θ1| ≥ {config.s_min}")  # fmt: skip
+    lconfig, lparams = _operating(config, params, theta1, force)
+    validate(lconfig, lparams)
+    return lconfig, strongly_typed(lparams)
+
+
+def _operating(config: Config, params: Params, theta1: float, force: float) -> tuple[Config, Params]:
+    """`operating_point` without its checks: traceable in params (theta1 and force are numbers)."""
     lconfig = dataclasses.replace(
         config, disturbance="none", sensor_errors=False, load_step=False, sensor_delay_varies=False,
         max_delay=max(config.max_delay, config.dt) if config.scheme in LADRC_SCHEMES else 0.0,
-        max_control_delay=config.max_control_delay,
     )  # fmt: skip
     dtype = jnp.asarray(params.x0).dtype
     constant = ReferenceParams(*(jnp.asarray(v, dtype) for v in (theta1, 0.0, 0.0, force, 0.0)))
+    disturbance = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), default_disturbance())
     lparams = params._replace(
-        reference=constant, disturbance=strongly_typed(default_disturbance()), x0=jnp.asarray([theta1, 0.0], dtype),
+        reference=constant, disturbance=disturbance, x0=jnp.asarray([theta1, 0.0], dtype),
         encoder_bias=jnp.zeros((), dtype), noise=jax.tree_util.tree_map(jnp.zeros_like, params.noise),
     )  # fmt: skip
-    validate(lconfig, lparams)
-    return lconfig, strongly_typed(lparams)
+    return lconfig, lparams
 
 
 def _finite(name: str, value) -> float:
@@ -155,6 +146,19 @@ def _state_names(template) -> tuple:
     return tuple(names)
 
 
+def channel_names(config: Config) -> tuple:
+    """The channels of `config`'s loop at its operating point (`operating_point`'s Config, whose
+    LADRC schemes always have the sensor delay line), in the order of CHANNELS."""
+    from legjax.delay import buffer_length
+
+    names = ()
+    if config.scheme in LADRC_SCHEMES:
+        names += ("measurement",) + (("predictor",) if config.scheme == "sp" else ())
+        names += ("control",) if buffer_length(config.max_control_delay, config.dt) else ()
+        names += ("command",)
+    return names + ("encoder",)
+
+
 def _open_step(config: Config, params: Params):
     """(step, s0, channel names): step(s, w, r) → (s⁺, v), the opened one-step map at the
     operating point, r a step of the position reference."""
@@ -165,10 +169,7 @@ def _open_step(config: Config, params: Params):
         ref = reference(params.reference._replace(offset=params.reference.offset + r), jnp.zeros_like(r))
         return (k, ref)
 
-    zero = jnp.zeros((), params.x0.dtype)
-    recorder = _Recorded()
-    jax.eval_shape(lambda: _step(config, params, pre, template, inputs(zero), recorder))
-    names = tuple(c for c in CHANNELS if c in recorder.names)
+    names = channel_names(config)
 
     def step(s, w, r):
         channels = _Open(dict(zip(names, (w[i] for i in range(len(names))))))
@@ -205,7 +206,7 @@ def linearize(config: Config, params: Params, theta1: float | None = None, force
             break
     r, J = (np.asarray(a) for a in newton(jnp.asarray(u)))
     if not (np.all(np.isfinite(u)) and np.max(np.abs(r) / (1.0 + np.abs(u))) < 1e3 * tol):
-        raise ValueError(f"no equilibrium of scheme {config.scheme!r} at θ1 = {lconfig and float(lparams.reference.offset)!r} rad "
+        raise ValueError(f"no equilibrium of scheme {config.scheme!r} at θ1 = {float(lparams.reference.offset)!r} rad "
                          f"(Newton's residual {np.max(np.abs(r)):.3g} after {max_iter} iterations): the loop does not come to rest there")  # fmt: skip
     s_eq, w_eq = u[:n_s], u[n_s:]
     jac = jax.jit(jax.jacfwd(step, argnums=(0, 1, 2)))(jnp.asarray(s_eq), jnp.asarray(w_eq), jnp.zeros((), s0.dtype))
