@@ -3,7 +3,7 @@
     python -m experiments.margins [--out experiments/margins] [--skip-boundary]
 
 1. `python -m legjax.margins` for Table 2 and each tuned controller under experiments/tuning/
-   (the commands are in each JSON's "command"): <name>.json and <name>.png, and margins.md, the
+   (sp_realistic/smc is smc_realistic's gains; the commands are in each JSON's "command"): <name>.json and <name>.png, and margins.md, the
    table docs/tuning.md quotes.
 2. boundary.json: for sp (Table 2) and ladrc4 (Table 2 at D = 0.5 s, stable there) and the tuned
    sp in the realistic world, the upper end of the linear model's delay interval against the
@@ -36,6 +36,9 @@ CONTROLLERS = (
     ("ladrc4_tuned", ["--scheme", "ladrc4", "--gains", "experiments/tuning/ladrc4/gains.json"]),
     ("sp_table2", ["--scheme", "sp"]),
     ("sp_tuned_paper", ["--scheme", "sp", "--gains", "experiments/tuning/sp/gains.json"]),
+    ("sp_cvar", ["--scheme", "sp", "--gains", "experiments/tuning/sp_cvar/gains.json"]),
+    ("sp_ideal_force", ["--scheme", "sp", "--gains", "experiments/tuning/sp_ideal_force/gains.json"]),
+    ("sp_paper_structure", ["--scheme", "sp", "--gains", "experiments/tuning/sp_paper_structure/gains.json"]),
     ("sp_realistic", ["--scheme", "sp", "--gains", "experiments/tuning/sp_realistic/gains.json"]),
 )
 # (name, scheme, gains, configure options, horizon T of the simulations)

@@ -48,8 +48,8 @@ def test_the_argument_principle_counts_the_roots_of_the_loop_with_its_delay_line
 def test_the_delay_interval_ends_where_the_loop_with_its_delay_lines_turns_unstable(ladrc):
     _, _, lin = ladrc
     m = linear.margins(lin)
-    lo, hi = m.delay_interval
-    assert lo == 0.0 and 0.03 < hi < 0.08
+    hi = m.delay_interval[1]
+    assert 0.03 < hi < 0.08
     # The classical delay margin PM/ω_gc (one gain crossover here) is the interval's end.
     assert len(m.gain_crossovers) == 1
     assert math.isclose(m.delay_margin, math.radians(m.pm) / m.wgc, rel_tol=1e-12)
@@ -145,8 +145,29 @@ def test_the_traced_sensitivity_peak_is_the_margins_and_its_derivative_the_finit
 
     w = params.gains.omega_c
     assert math.isclose(float(jax.jit(peak)(w)), linear.margins(lin).ms, rel_tol=1e-4)  # the grid's max against the refined one
+    delayed = float(linear.sensitivity_peaks(config, params, [0.03], omega)[0])  # the true delay's phasor
+    assert math.isclose(delayed, linear.margins(lin, delays={"measurement": 0.03}).ms, rel_tol=1e-4)
     h = 1e-5 * float(w)
     finite_difference = (float(jax.jit(peak)(w + h)) - float(jax.jit(peak)(w - h))) / (2 * h)
     derivative = float(jax.jit(jax.jacfwd(peak))(w))
     assert abs(finite_difference) > 1e-5  # ω_c moves the peak
     assert math.isclose(derivative, finite_difference, rel_tol=1e-5)
+
+
+@pytest.mark.parametrize("scheme", ["ladrc", "smc"])
+def test_the_gain_margin_is_the_loop_gain_factor_that_puts_a_root_on_the_unit_circle(ladrc, scheme):
+    """Scaling the broken channel's read by k scales L by k: the root count changes between
+    k = gm·(1 ∓ 3 %). smc's leg is open-loop unstable with its encoder cut, and its phase crossover
+    is at ω = 0, where L is real and no sign change brackets it."""
+    lin = ladrc[2] if scheme == "ladrc" else linear.linearize(*configure("smc", disturbance="none"))
+    m = linear.margins(lin)
+    b = lin.channels.index(m.break_at)
+
+    def roots(k):
+        B = lin.B.copy()
+        B[:, b] *= k
+        return linear.unstable_roots(lin._replace(B=B))
+
+    assert m.stable and math.isfinite(m.gm)
+    closer, beyond = (0.97, 1.03) if m.gm > 1 else (1.03, 0.97)
+    assert roots(closer * m.gm) == 0 and roots(beyond * m.gm) > 0

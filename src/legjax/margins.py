@@ -81,14 +81,19 @@ def _configure(args):
     force_sensor = args.force_sensor or recorded.get("force_sensor")
     if force_sensor is not None:
         fields["force_sensor"] = force_sensor
-    bandwidth = args.force_bandwidth if args.force_bandwidth is not None else recorded.get("force_bandwidth")
+    bandwidth = args.force_bandwidth
+    if bandwidth is None and force_sensor == "lowpass":  # the run's bandwidth, only for the run's sensor
+        bandwidth = recorded.get("force_bandwidth")
     for name in ("force_law", "order"):
         if getattr(args, name) is not None:
             fields[name] = getattr(args, name)
     if args.smith_filter is not None:
         fields["smith_filter"] = args.smith_filter == "on"
-    return configure(args.scheme, disturbance="none", delay=args.delay, predictor_delay=args.predictor_delay,
-                     saturation=args.saturation, predictor=predictor, gains=args.gains, force_bandwidth=bandwidth, **fields)  # fmt: skip
+    # The horizon only bounds the delays configure accepts: the linear model has none.
+    longest = max([d for d in (args.delay, args.predictor_delay) if d is not None and math.isfinite(d)], default=0.0)
+    return configure(args.scheme, disturbance="none", T=max(30.0, math.ceil(longest) + 1.0), delay=args.delay,
+                     predictor_delay=args.predictor_delay, saturation=args.saturation, predictor=predictor, gains=args.gains,
+                     force_bandwidth=bandwidth, **fields)  # fmt: skip
 
 
 def report(lin, m, config) -> dict:
@@ -117,8 +122,11 @@ def report(lin, m, config) -> dict:
 
 
 def summary_lines(body: dict) -> list[str]:
-    def f(x, spec=".4g"):
+    def f(x, spec=".4g"):  # JSON's None is an infinite margin, or a frequency that does not exist
         return "inf" if x is None else format(x, spec)
+
+    def at(w):
+        return "" if w is None else f" at {format(w, '.4g')} rad/s"
 
     symbols = {"measurement": "D", "predictor": "D'", "control": "D^c"}
     delays = ", ".join(f"{symbols[c]} = {d:g} s" for c, d in body["delays"].items())
@@ -128,9 +136,9 @@ def summary_lines(body: dict) -> list[str]:
         lines.append(f"  closed loop: UNSTABLE ({body['unstable_roots']} roots on or outside the unit circle); the margins below are of an unstable loop")
     else:
         lines.append("  closed loop: stable")
-    lines.append(f"  gain margin    {f(body['gm'])} ({f(body['gm_db'], '.2f')} dB) at {f(body['wpc'])} rad/s")
-    lines.append(f"  phase margin   {f(body['pm_deg'], '.2f')}° at {f(body['wgc'])} rad/s")
-    lines.append(f"  M_s            {f(body['ms'])} at {f(body['wms'])} rad/s")
+    lines.append(f"  gain margin    {f(body['gm'])} ({f(body['gm_db'], '.2f')} dB){at(body['wpc'])}")
+    lines.append(f"  phase margin   {f(body['pm_deg'], '.2f')}°{at(body['wgc'])}")
+    lines.append(f"  M_s            {f(body['ms'])}{at(body['wms'])}")
     lines.append(f"  delay margin   {f(body['delay_margin'])} s (PM/ω_gc)")
     if body["delay_interval"] is not None:
         lo, hi = body["delay_interval"]
@@ -215,7 +223,11 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:  # not bad input: the loop does not come to rest at this operating point
         print(f"{PROG}: {err}", file=sys.stderr)
         return 1
-    m = linear.margins(lin, args.break_at)
+    try:
+        m = linear.margins(lin, args.break_at)
+    except RuntimeError as err:  # the root count's grid could not follow the characteristic function
+        print(f"{PROG}: {err}", file=sys.stderr)
+        return 1
     body = report(lin, m, config)
     body["command"] = " ".join(["python -m legjax.margins", *(sys.argv[1:] if argv is None else argv)])
     for line in summary_lines(body):

@@ -231,6 +231,8 @@ def _channel_delays(lin: Linearization, delays: dict | None) -> np.ndarray:
     for name, value in (delays or {}).items():
         if name not in lin.channels:
             raise ValueError(f"channel {name!r} is not in this loop; its channels are {lin.channels}")
+        if name in _UNDELAYED and float(value) != 0.0:
+            raise ValueError(f"channel {name!r} is a tap without a delay line: its delay is 0, not {value!r}")
         out[lin.channels.index(name)] = float(value)
     return out
 

@@ -2,7 +2,8 @@
 block of a robustness term in the tuner (issue 26, item 5).
 
 `linearize` finds its equilibrium in NumPy and returns NumPy matrices; here every step is JAX:
-Newton's iterations run under `stop_gradient` in a `lax.while_loop`, and one last Newton step
+a fixed number of Newton iterations run under `stop_gradient` in a `lax.fori_loop` (no
+convergence check inside a trace: `linearize` is the checked path), and one last Newton step
 carries the derivative, u* = u − J(u)⁻¹ r(u) at the converged u, whose tangent is the implicit
 function theorem's −J⁻¹ ∂r/∂p (the iterations' own tangents would cost a second-order pass per
 iteration). The matrices are `jax.jacfwd` of the opened step at u*, the frequency response a

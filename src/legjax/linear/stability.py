@@ -68,8 +68,8 @@ def augmented(lin: Linearization, delays: dict | None = None) -> np.ndarray:
     for c, d, k in zip(lin.channels, D, n):
         if abs(d / lin.dt - k) > 1e-9:
             raise ValueError(f"augmented needs whole-step delays; channel {c!r} has {d} s")
-    if np.any(lin.D != 0.0) and any(k == 0 for k in n):
-        raise ValueError("augmented needs D = 0 on undelayed channels")
+    if np.any(lin.D != 0.0):
+        raise ValueError("augmented needs D = 0 (no channel's write depends on a read of the same step); this loop has a control delay")
     n_s, total = lin.A.shape[0], sum(n)
     M = np.zeros((n_s + total, n_s + total))
     M[:n_s, :n_s] = lin.A
@@ -82,13 +82,11 @@ def augmented(lin: Linearization, delays: dict | None = None) -> np.ndarray:
         else:
             read[i, offset + k - 1] = 1.0
         offset += k
-    if np.any(lin.D != 0.0):
-        read = np.linalg.solve(np.eye(len(n)) - lin.D * (np.array(n) == 0)[None], read)
     M[:n_s] += lin.B @ read
     offset = n_s
     for i, k in enumerate(n):
         if k:
-            M[offset, :] = lin.C[i] @ np.hstack([np.eye(n_s), np.zeros((n_s, total))]) + lin.D[i] @ read
+            M[offset, :n_s] = lin.C[i]
             for j in range(1, k):
                 M[offset + j, offset + j - 1] = 1.0
         offset += k
@@ -100,7 +98,8 @@ class Margins(NamedTuple):
     """Classical margins of the loop broken at one channel, with its delay exact.
 
     gm, pm and the frequencies follow python-control's `stability_margins`: of every phase
-    crossover (L on the negative real axis) the gain margin 1/|L| closest to 1 in log (gm), of every
+    crossover (L on the negative real axis, ω = 0 and π/dt included where L is real and negative
+    there) the gain margin 1/|L| closest to 1 in log (gm), of every
     gain crossover (|L| = 1) the phase margin 180° + ∠L (wrapped to [−180°, 180°)) smallest in
     magnitude (pm). ms is max |1/(1 + L)| and sm = 1/ms the Nyquist curve's closest approach to −1.
     delay_margin: the extra delay in the broken channel that first destabilises the loop,
@@ -167,6 +166,12 @@ def margins(lin: Linearization, break_at: str | None = None, delays: dict | None
     L_pc = L(wpc) if wpc.size else np.zeros(0, complex)
     keep = L_pc.real <= 0
     wpc, L_pc = wpc[keep], L_pc[keep]
+    # At ω = 0 and at π/dt, L is real: a negative value there is a phase crossover no sign change brackets.
+    ends = np.array([0.0, math.pi / lin.dt])
+    L_ends = np.array([_real_end(L, w) for w in ends])
+    real_negative = np.isfinite(L_ends) & (L_ends.real < 0) & (np.abs(L_ends.imag) <= 1e-9 * np.abs(L_ends))
+    wpc, L_pc = np.concatenate([ends[:1][real_negative[:1]], wpc, ends[1:][real_negative[1:]]]), np.concatenate(
+        [L_ends[:1][real_negative[:1]], L_pc, L_ends[1:][real_negative[1:]]])  # fmt: skip
     with np.errstate(divide="ignore"):
         GM = 1.0 / np.abs(L_pc)
     PM = np.remainder(np.angle(L_gc, deg=True), 360.0) - 180.0
@@ -184,6 +189,9 @@ def margins(lin: Linearization, break_at: str | None = None, delays: dict | None
     w_ms = _golden(lambda w: float(np.abs(1.0 + L(np.array([w])))[0]), omega[max(i - 1, 0)], omega[min(i + 1, omega.size - 1)])
     sm = float(np.abs(1.0 + L(np.array([w_ms])))[0])
     sm = min(sm, float(dist[i]))
+    for w_end, L_end in zip(ends, L_ends):  # the grid starts above 0 and stops short of π/dt
+        if np.isfinite(L_end) and abs(1.0 + L_end) < sm:
+            sm, w_ms = float(abs(1.0 + L_end)), float(w_end)
     # The delays that put a root on the unit circle: at each gain crossover, ∠L shifts by −ω δ.
     if wgc.size:
         rad = np.deg2rad(PM)
@@ -201,6 +209,15 @@ def margins(lin: Linearization, break_at: str | None = None, delays: dict | None
         delay=float(D[b]), break_at=name, gain_crossovers=tuple(float(w) for w in wgc),
         phase_crossovers=tuple(float(w) for w in wpc),
     )  # fmt: skip
+
+
+def _real_end(L, w: float) -> complex:
+    """L at ω = 0 or π/dt, or NaN where it is infinite there (an integrator at z = 1)."""
+    with np.errstate(all="ignore"):
+        try:
+            return complex(L(np.array([w]))[0])
+        except np.linalg.LinAlgError:
+            return complex("nan")
 
 
 def _golden(f, lo: float, hi: float, iterations: int = 60) -> float:
