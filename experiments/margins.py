@@ -46,6 +46,7 @@ BOUNDARY_CASES = (
     ("sp_table2", "sp", None, {}, 200.0),
     ("ladrc4_table2_D0.5", "ladrc4", None, {"delay": 0.5}, 200.0),
     ("sp_realistic", "sp", "experiments/tuning/sp_realistic/gains.json", {"predictor": "model", "force_sensor": "lowpass"}, 900.0),
+    ("sp_tuned_paper", "sp", "experiments/tuning/sp/gains.json", {"predictor": "model", "force_sensor": "lowpass"}, 200.0),
 )
 
 
@@ -96,13 +97,17 @@ def main(argv=None) -> int:
         config, params = configure(scheme, disturbance="none", gains=gains, **options)
         lin = linear.linearize(config, params)
         m = linear.margins(lin)
-        predicted = m.delay_interval[1]
-        start = time.perf_counter()
-        simulated = linear.simulated_delay_boundary(config, params, lin, 0.8 * predicted, 1.2 * predicted, T=T)
-        cases.append({"controller": name, "predicted_upper": predicted, "simulated_upper": simulated,
-                      "relative_difference": simulated / predicted - 1.0, "horizon_s": T, "kick_Nm": [1.0, 0.0],
-                      "seconds": time.perf_counter() - start})  # fmt: skip
-        print(f"{name}: predicted {predicted:.4g} s, simulated {simulated:.4g} s ({100 * (simulated / predicted - 1):+.2f} %)")
+        lo, hi = m.delay_interval
+        ends = [("upper", hi)] + ([("lower", lo)] if lo > 0 else [])
+        for end, predicted in ends:
+            start = time.perf_counter()
+            # A bracket of ±10 % that stays on this side of the nominal delay (the other end may be near).
+            width = min(0.1 * predicted, 0.5 * abs(predicted - m.delay))
+            simulated = linear.simulated_delay_boundary(config, params, lin, predicted - width, predicted + width, T=T)
+            cases.append({"controller": name, "end": end, "predicted": predicted, "simulated": simulated,
+                          "relative_difference": simulated / predicted - 1.0, "horizon_s": T, "kick_Nm": [1.0, 0.0],
+                          "seconds": time.perf_counter() - start})  # fmt: skip
+            print(f"{name} ({end} end): predicted {predicted:.4g} s, simulated {simulated:.4g} s ({100 * (simulated / predicted - 1):+.2f} %)")
     write_json(out / "boundary.json", {"command": "python -m experiments.margins", "cases": cases})
     return delay_error(out / "delay_error")
 

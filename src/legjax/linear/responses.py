@@ -56,7 +56,8 @@ def equilibrium_rollout(config: Config, params: Params, lin: Linearization, n_st
     constant disturbance torque `disturbance` (N·m) from k = 0, `delays` the true delays (s) of
     channels. Returns θ1 at t_k, (n_steps + 1,). The finite-difference check of `step_response`,
     and the simulated side of the delay boundary; new delays, steps and disturbances reuse the
-    compiled program."""
+    compiled program. From a divergence on (MODEL.md §7: the state leaves the valid region and
+    the rollout freezes it) θ1 reads NaN."""
     lconfig, lparams = operating_point(config, params, lin.theta1, lin.force)
     D = _channel_delays(lin, delays)
     dtype = lparams.x0.dtype
@@ -86,7 +87,7 @@ def _from_equilibrium(config: Config, channels: tuple, n_steps: int, params: Par
 
     def body(state, inputs):
         new, sample = _step(config, params, pre, state, inputs)
-        return new, sample.theta1
+        return new, jnp.where(state.diverged, jnp.nan, sample.theta1)
 
     return jax.lax.scan(body, state, (k, ref))[1]
 
@@ -94,7 +95,10 @@ def _from_equilibrium(config: Config, channels: tuple, n_steps: int, params: Par
 def growth_ratio(theta1: np.ndarray) -> float:
     """How much θ1's oscillation about its mean grew over a run: the RMS over the last quarter
     against the RMS over the second (the first holds the kick's transient). Below 1 it decays,
-    above 1 it grows; 1 is a sustained oscillation, the stability boundary."""
+    above 1 it grows; 1 is a sustained oscillation, the stability boundary. A run that diverged
+    (NaN from its divergence on, `equilibrium_rollout`) grew: +inf."""
+    if not np.all(np.isfinite(theta1)):
+        return float("inf")
     q = theta1.shape[0] // 4
     early, late = theta1[q : 2 * q], theta1[3 * q :]
     return float(np.sqrt(np.mean((late - late.mean()) ** 2)) / np.sqrt(np.mean((early - early.mean()) ** 2)))
@@ -103,17 +107,19 @@ def growth_ratio(theta1: np.ndarray) -> float:
 def simulated_delay_boundary(config: Config, params: Params, lin: Linearization, lo: float, hi: float, *, T: float = 200.0,
                              channel: str = "measurement", kick: tuple = (1.0, 0.0), rel_tol: float = 0.002) -> float:  # fmt: skip
     """The true delay of `channel` in [lo, hi] at which the nonlinear loop, kicked from its
-    equilibrium by a step disturbance `kick` (N·m), goes from a decaying to a growing oscillation
-    over T seconds (`growth_ratio` = 1), by bisection; lo must decay and hi grow. The simulated
-    side of `Margins.delay_interval`."""
+    equilibrium by a step disturbance `kick` (N·m), goes between a decaying and a growing
+    oscillation over T seconds (`growth_ratio` = 1), by bisection; one end must decay and the other
+    grow (the upper end of a stable interval decays below and grows above, the lower end the other
+    way round). The simulated side of `Margins.delay_interval`."""
     n = round(T / lin.dt)
 
-    def ratio(D):
-        return growth_ratio(equilibrium_rollout(config, params, lin, n, delays={channel: D}, disturbance=kick))
+    def grows(D):
+        return growth_ratio(equilibrium_rollout(config, params, lin, n, delays={channel: D}, disturbance=kick)) > 1.0
 
-    if not (ratio(lo) < 1.0 < ratio(hi)):
-        raise ValueError(f"the loop does not go from decaying at {lo} s to growing at {hi} s over T = {T} s")
+    at_lo = grows(lo)
+    if at_lo == grows(hi):
+        raise ValueError(f"the loop {'grows' if at_lo else 'decays'} at both {lo} s and {hi} s over T = {T} s: no boundary between")
     while hi - lo > rel_tol * hi:
         mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if ratio(mid) < 1.0 else (lo, mid)
+        lo, hi = (mid, hi) if grows(mid) == at_lo else (lo, mid)
     return 0.5 * (lo + hi)
