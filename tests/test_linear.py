@@ -171,3 +171,18 @@ def test_the_gain_margin_is_the_loop_gain_factor_that_puts_a_root_on_the_unit_ci
     assert m.stable and math.isfinite(m.gm)
     closer, beyond = (0.97, 1.03) if m.gm > 1 else (1.03, 0.97)
     assert roots(closer * m.gm) == 0 and roots(beyond * m.gm) > 0
+
+
+def test_the_lower_end_of_a_delay_interval_is_where_the_root_count_changes():
+    """The paper-scenario tuned sp loses stability below its interval too (issue 24 saw 1.0 s
+    diverge): the lower end, from the gain crossovers' phase, against the argument principle."""
+    config, params = configure("sp", disturbance="none", gains="experiments/tuning/sp/gains.json", predictor="model",
+                               force_sensor="lowpass")  # fmt: skip
+    lin = linear.linearize(config, params)
+    m = linear.margins(lin)
+    lo, hi = m.delay_interval
+    assert 1.0 < lo < 2.0 < hi < 3.0
+    for end in (lo, hi):
+        inside, outside = (1.02 * end, 0.98 * end) if end == lo else (0.98 * end, 1.02 * end)
+        assert linear.unstable_roots(lin, {"measurement": inside}) == 0
+        assert linear.unstable_roots(lin, {"measurement": outside}) > 0
