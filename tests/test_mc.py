@@ -227,6 +227,35 @@ def test_a_gains_file_runs_with_the_structure_it_was_tuned_with(tmp_path):
     assert (study.config.z0_mode, study.config.smith_filter) == ("relative", True)
 
 
+def test_a_tuners_gains_file_replays_with_its_runs_predictor_and_force_sensor(tmp_path):
+    """A tuner's gains.json records the run's options: `mc --gains` (and simulate, margins) replay
+    the gains with its predictor and force sensor, not the oracle and ideal sensing the bare
+    command defaults to (the realistic sp, tuned with the model predictor, replayed with the
+    oracle had a settled ISE θ1 of 0.0054 where its own held-out evaluation says 0.0081: another
+    controller). An explicit option wins; a plain gains file keeps the defaults."""
+    from legjax.mc_args import parser, study_of
+
+    gains = legjax.gains_to_dict(legjax.table2_gains("sp", 2))
+    gains.update(Kf=5.0)
+    tuned = tmp_path / "gains.json"
+    tuned.write_text(json.dumps({"scheme": "sp", "gains": gains,
+                                 "options": {"predictor": "model", "force_sensor": "lowpass", "force_bandwidth": 150.0}}))  # fmt: skip
+    plain = tmp_path / "plain.json"
+    plain.write_text(json.dumps(gains))
+    base = ["--scheme", "sp", "--T", "3", "--n", "2"]
+
+    def replayed(*extra):
+        c = study_of(parser().parse_args(base + list(extra))).config
+        return c.predictor, c.force_sensor
+
+    assert replayed("--gains", str(tuned)) == ("model", "lowpass")
+    study = study_of(parser().parse_args(base + ["--gains", str(tuned)]))
+    assert float(study.params.force_bandwidth) == 150.0
+    assert replayed("--gains", str(tuned), "--predictor", "oracle", "--force-sensor", "delay") == ("oracle", "delay")
+    assert replayed("--gains", str(plain)) == ("oracle", "ideal")
+    assert replayed() == ("oracle", "ideal")
+
+
 def test_the_fingerprint_holds_the_build_but_not_the_device_count(monkeypatch, tmp_path):
     """Samples are the same bits on any number of devices, not under another XLA setting or jax."""
     import jaxlib

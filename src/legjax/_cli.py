@@ -109,6 +109,21 @@ def add_force_sensor_arguments(parser, default: str | None = "ideal", default_te
     parser.add_argument("--force-bandwidth", type=float, default=None, help="bandwidth ω_f of the lowpass force sensor in rad/s (default 200)")
 
 
+def apply_recorded_run_options(args) -> None:
+    """Fill the predictor (sp), force sensor and force bandwidth that `args` leaves unset (None)
+    from the run a `--gains` file records (`legjax.io.recorded_run_options`); the predictor is
+    then 'oracle' where neither says. Explicit options win."""
+    from legjax.io import recorded_run_options
+
+    recorded = recorded_run_options(args.gains) if isinstance(args.gains, str) else {}
+    if getattr(args, "predictor", "") is None:
+        args.predictor = (recorded.get("predictor") if args.scheme == "sp" else None) or "oracle"
+    if getattr(args, "force_sensor", "") is None and "force_sensor" in recorded:
+        args.force_sensor = recorded["force_sensor"]
+        if getattr(args, "force_bandwidth", "") is None and args.force_sensor == "lowpass":  # the run's, for the run's sensor
+            args.force_bandwidth = recorded.get("force_bandwidth")
+
+
 # (argparse dest, Config field) of the rhmpc options
 _RHMPC_OPTIONS = (("horizon", "mpc_horizon"), ("moves", "mpc_moves"), ("interval", "mpc_interval"), ("qp_iterations", "qp_iterations"))
 

@@ -202,5 +202,24 @@ def load_gains_structure(path: str | os.PathLike) -> dict:
     return {name: structure[name] for name in STRUCTURE_FIELDS if name in structure}
 
 
+def recorded_run_options(path: str | os.PathLike) -> dict:
+    """The predictor, force sensor and its bandwidth a tuner's gains file says its run used (its
+    "options" record), or {} (a plain gains file, or one that cannot be read: the gains loader
+    reports that with its own message). `simulate`, `mc` and `margins` replay the gains with them
+    unless told otherwise, so that a tuned sp is not replayed with the oracle predictor or a smc
+    tuned under the lowpass sensor with ideal sensing."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return {}
+    options = data.get("options") if isinstance(data, dict) else None
+    if not isinstance(options, dict):
+        return {}
+    out = {name: options[name] for name in ("predictor", "force_sensor") if isinstance(options.get(name), str)}
+    if isinstance(options.get("force_bandwidth"), (int, float)) and out.get("force_sensor") == "lowpass":
+        out["force_bandwidth"] = float(options["force_bandwidth"])
+    return out
+
+
 def _reject_constant(name: str):
     raise InputError(f"{name} is not allowed in a gains file")

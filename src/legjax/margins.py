@@ -9,7 +9,6 @@ tuner's gains file brings the structure it was tuned with and, where it records 
 predictor and force sensor (--predictor and --force-sensor override them).
 """
 
-import json
 import math
 import sys
 from pathlib import Path
@@ -58,26 +57,11 @@ def _parser() -> ArgumentParser:
     return p
 
 
-def run_options(path) -> dict:
-    """The predictor, force sensor and its bandwidth a tuner's gains file says its run used
-    ("options"), or {} (a plain gains file)."""
-    try:
-        data = json.loads(Path(path).read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return {}  # configure reports an unreadable file with its own message
-    options = data.get("options") if isinstance(data, dict) else None
-    if not isinstance(options, dict):
-        return {}
-    out = {name: options[name] for name in ("predictor", "force_sensor") if isinstance(options.get(name), str)}
-    if isinstance(options.get("force_bandwidth"), (int, float)) and out.get("force_sensor") == "lowpass":
-        out["force_bandwidth"] = float(options["force_bandwidth"])
-    return out
-
-
 def _configure(args):
+    from legjax.io import recorded_run_options
     from legjax.run import configure
 
-    recorded = run_options(args.gains) if args.gains else {}
+    recorded = recorded_run_options(args.gains) if args.gains else {}
     predictor = args.predictor or (recorded.get("predictor") if args.scheme == "sp" else None) or "oracle"
     fields = {}
     force_sensor = args.force_sensor or recorded.get("force_sensor")

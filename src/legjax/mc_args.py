@@ -12,6 +12,7 @@ from legjax._cli import (
     add_rhmpc_arguments,
     add_saturation_argument,
     add_scenario_arguments,
+    apply_recorded_run_options,
     rhmpc_options,
     scenario_options,
 )
@@ -49,7 +50,7 @@ def parser() -> ArgumentParser:
     p.add_argument("--delay", default=None, help="sensor delay (s) or grid START:STOP:STEP or a,b,c")
     p.add_argument("--predictor-delay", type=float, default=None,
                    help="sp: hold the Smith predictor's D' (s) while --delay sets or sweeps the true delay (default: D' = D)")
-    p.add_argument("--predictor", default="oracle", choices=PREDICTORS)
+    p.add_argument("--predictor", default=None, choices=PREDICTORS, help="Smith predictor for sp (default the --gains file's run's, else oracle)")
     add_saturation_argument(p)
     p.add_argument("--gains", default=None, help="JSON gains file (e.g. a tuning run's gains.json)")
     add_force_sensor_arguments(p, default=None, default_text="the scenario's, else ideal")
@@ -87,6 +88,7 @@ def study_of(args):
     from legjax.studies.montecarlo import Study, parse_grid
     from legjax.validation import validate
 
+    apply_recorded_run_options(args)  # the predictor and force sensor a gains file's run used, unless given
     if isinstance(args.gains, str):
         from legjax.io import load_gains_file, load_gains_structure
 

@@ -19,6 +19,7 @@ from legjax._cli import (
     add_saturation_argument,
     add_scenario_arguments,
     announce_float64,
+    apply_recorded_run_options,
     fail,
     rhmpc_options,
     scenario_options,
@@ -45,7 +46,7 @@ def _parser() -> ArgumentParser:
                    help="sp: the Smith predictor's delay D' in s when it differs from the true --delay (default: --delay)")
     p.add_argument("--control-delay", type=float, default=0.0, help="control delay D^c in s between LADRC and SMC (default 0)")
     add_saturation_argument(p)
-    p.add_argument("--predictor", default="oracle", choices=PREDICTORS, help="Smith predictor for sp (default oracle)")
+    p.add_argument("--predictor", default=None, choices=PREDICTORS, help="Smith predictor for sp (default the --gains file's run's, else oracle)")
     p.add_argument("--leso", default="zoh", choices=("zoh", "euler"), help="LESO discretisation (default zoh)")
     p.add_argument("--gains", default=None, help="JSON gains file (every gain of the scheme)")
     add_force_sensor_arguments(p, default=None, default_text="the scenario's, else ideal")
@@ -67,6 +68,7 @@ def main(argv: list[str] | None = None) -> int:
 
         out = check_output_path(args.out, (".npz",), "--out") if args.out else None
         plot = check_output_path(args.plot, (".png", ".pdf", ".svg"), "--plot") if args.plot else None
+        apply_recorded_run_options(args)
         fam, fields = scenario_options(args)
         if args.force_sensor is not None:
             fields["force_sensor"] = args.force_sensor
