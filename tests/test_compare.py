@@ -3,20 +3,20 @@ budget ledger counts what was run, and the report reads each method off at the p
 
 import math
 
+import jax
 import numpy as np
 import pytest
 
-from legjax.tuning import TuneOptions, Tuner
-from legjax.tuning.derivative_free import (
-    DIVERGED_SCORE,
-    Budget,
-    Scaling,
-    cma_es,
-    gradient_search,
-    random_search,
-    rollout_cost,
-    scores,
-)
+from legjax.tuning import TuneOptions, Tuner, ledger
+from legjax.tuning import objective as objective_module
+from legjax.tuning.derivative_free import Budget, Scaling, cma_es, gradient_search, random_search, rollout_cost
+from legjax.tuning.ledger import order, rank_key
+
+
+def _loss(aux) -> float:
+    """The loss of a one-point evaluation, +inf where a rollout diverged."""
+    diverged, loss = rank_key(aux)
+    return float(loss[0]) if diverged[0] == 0 else math.inf
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +30,7 @@ def tiny():
 def test_each_method_improves_on_its_start(tiny):
     tuner, phi0 = tiny
     objective = tuner.objective(1)
-    start = float(scores(objective.losses(phi0[None]))[0])
+    start = _loss(objective.losses(phi0[None]))
     np.testing.assert_allclose(start, tuner.baseline_loss(), rtol=1e-12)  # Table 2's loss, as the tuner scores it
     budget = Budget(rollouts=60.0)
     for search in (random_search, cma_es, lambda *a, **k: cma_es(*a, scaling="box", **k)):
@@ -38,7 +38,8 @@ def test_each_method_improves_on_its_start(tiny):
         assert trace.entries[0].score == pytest.approx(start, rel=1e-12)  # the start, scored as the tuner scores it
         assert trace.final.score < 0.9 * start, trace.method
         # the answer is a point that was evaluated: its loss is the score the trace reports
-        np.testing.assert_allclose(scores(objective.losses(trace.final.phi[None]))[0], trace.final.score, rtol=1e-9)
+        np.testing.assert_allclose(_loss(objective.losses(trace.final.phi[None])), trace.final.score, rtol=1e-9)
+        assert trace.final.diverged == 0
     trace = gradient_search(tuner, gradient_cost=3.0)
     assert trace.final.score < 0.9 * start
 
@@ -64,10 +65,58 @@ def test_the_ledger_counts_what_each_method_ran(tiny):
     assert not Budget(10.0, 5.0).spent(11.0, 4.0, 3) and not Budget(10.0, 5.0).spent(9.0, 6.0, 3) and Budget(10.0, 5.0).spent(10.0, 5.0, 3)
 
 
-def test_scores_rank_by_diverged_rollouts_then_loss():
-    aux = {"loss": np.array([0.5, 3.0, 0.1, np.inf, 0.2]), "diverged": np.array([0, 0, 1, 2, 2])}
-    assert list(np.argsort(scores(aux))) == [0, 1, 2, 4, 3]
-    assert scores(aux)[2] > DIVERGED_SCORE > scores(aux)[1]
+def test_points_rank_by_diverged_rollouts_then_loss():
+    """One rule for every method: fewest diverged rollouts, then the lowest loss, however large
+    (the old single-number score put a bounded point with a loss above 2·10⁶ below a point with a
+    diverged rollout), a non-finite loss last among its count."""
+    aux = {"loss": np.array([0.5, 3.0e6, 0.1, np.inf, 0.2, np.nan]), "diverged": np.array([0, 0, 1, 2, 2, 0])}
+    assert list(order(*rank_key(aux))) == [0, 1, 5, 2, 4, 3]
+    np.testing.assert_array_equal(ledger.bounded_losses(aux), [0.5, 3.0e6, np.inf, np.inf, np.inf, np.inf])
+
+
+def _counted_programs(monkeypatch) -> dict:
+    """Wrap the compiled programs an Objective and a tuner's start metrics run, counting their
+    rollout-seconds by the shapes each call is given (B·T per point): an independent count of
+    what ran, beside the ledger's."""
+    ran = {"loss": 0.0, "gradient": 0.0}
+
+    def wrap(name, kind, points_arg):
+        original = getattr(objective_module, name)
+
+        def counted(*args):
+            if any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(args)):
+                return original(*args)  # traced inside another program (the vmapped gradient's body): not a run
+            config, keys = args[0], args[-3] if points_arg else args[2]
+            points = args[-1].shape[0] if points_arg == "rows" else 1
+            ran[kind] += ledger.batch_size(keys) * config.T * points
+            return original(*args)
+
+        monkeypatch.setattr(objective_module, name, counted)
+
+    wrap("_population_losses", "loss", "rows")
+    wrap("_population_evaluate", "gradient", "rows")
+    wrap("_evaluate", "gradient", "one")
+    wrap("batch_metrics_jit", "loss", None)
+    return ran
+
+
+def test_the_ledger_counts_the_diverging_start_path(monkeypatch):
+    """Table 2 diverging on every training rollout (the one-step-late force sensor under K_f = 140):
+    the tuner scores its population, normalises by its median member, searches, and scores the
+    chosen point's ISEs: the gradient's ledger is what the programs ran, to the rollout. (The old
+    formula, by the options, counted 114 where 178 ran: the population is scored twice.)"""
+    options = TuneOptions("smc", force_sensor="delay", bounds=(("Kf", 0.01, 200.0),), T=0.5, short_T=0.5, short_steps=0, steps=3,
+                          batch=2, starts=32, keep=2, population_steps=2, spread=3.0)  # fmt: skip
+    ran = _counted_programs(monkeypatch)
+    tuner = Tuner(options)
+    trace = gradient_search(tuner, gradient_cost=3.0)
+    expected = (ran["loss"] + 3.0 * ran["gradient"]) / options.T
+    assert tuner._start_diverges(tuner.stage(0)) and tuner.normaliser_phi is not None and trace.final.diverged == 0
+    # the start's metrics, the 32 members scored twice (by Table 2's normalisers, which fail, then by
+    # the median member's), 2 × 2 refining gradients and 2 final scores, the chosen point's metrics,
+    # 3 descent gradients: 1 + 64 + 2 + 1 = 68 losses and 4 + 3 = 7 gradients, each of 2 rollouts of T
+    assert expected == pytest.approx(2 * (68 + 3.0 * 7), rel=1e-12)
+    assert trace.final.rollouts == pytest.approx(expected, rel=1e-12)
 
 
 def test_unit_box_maps_bounds_onto_the_unit_cube():

@@ -105,7 +105,7 @@ def _held_out_objective(tuner, reference):
     import jax
     import jax.numpy as jnp
 
-    from legjax.tuning.objective import batch_metrics_jit, make_objective, normalisers_of
+    from legjax.tuning.objective import batch_metrics_jit, make_objective, normalisers_of  # held-out: not counted
 
     keys = jnp.stack([jax.random.PRNGKey(s) for s in tuner.options.test_seeds])
     params = tuner.params
@@ -176,7 +176,8 @@ def run_job(scheme: str, seed: int, quick: bool, progress=print, budget_factor: 
         values = _held_out(held, answers)
         result["methods"][name] = {
             "entries": [
-                {"rollouts": e.rollouts, "seconds": e.seconds, "score": e.score if math.isfinite(e.score) else None, "answer": i}
+                {"rollouts": e.rollouts, "seconds": e.seconds, "score": e.score if math.isfinite(e.score) else None, "diverged": e.diverged,
+                 "answer": i}
                 for e, i in zip(trace.entries, index)
             ],
             "answers": [{"phi": a.tolist(), **v} for a, v in zip(answers, values)],

@@ -11,12 +11,14 @@ and training rollouts as `legjax.tuning.Tuner` (docs/tuning.md, "Is the gradient
   unit cube.
 
 Both evaluate a population of points per call, vmapped (`Objective.losses`), and rank points by
-(rollouts diverged, loss), the rule the gradient tuner ranks its best point by. A candidate
-outside the bounds is evaluated at its projection onto them, with the squared distance added.
+(rollouts diverged, loss), the rule the gradient tuner ranks its best point by
+(`legjax.tuning.ledger`). A candidate outside the bounds is evaluated at its projection onto
+them, with the squared distance added to its loss for the search's ranking.
 
-Budgets count rollouts and seconds. A loss of one point on B rollouts of horizon T costs
-B·T/T_full rollouts; a gradient costs `gradient_cost` times that (a measured ratio,
-`measure_gradient_cost`). Seconds are wall time of the search itself, once compiled.
+Budgets count rollouts and seconds. Rollouts are counted where the loss is evaluated
+(`ledger.counting`): a loss of one point on B rollouts of horizon T costs B·T/T_full rollouts, a
+gradient `gradient_cost` times that (a measured ratio, `measure_gradient_cost`). Seconds are wall
+time of the search itself, once compiled.
 """
 
 import contextlib
@@ -31,9 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from legjax.checks import InputError
+from legjax.tuning.ledger import batch_size, counting, order, rank_key
 from legjax.tuning.space import TuningSpace
-
-DIVERGED_SCORE = 1e6  # a diverged rollout ranks a point below every point whose rollouts all stayed bounded
 
 
 class Budget(NamedTuple):
@@ -53,7 +54,8 @@ class Entry(NamedTuple):
     rollouts: float
     seconds: float
     phi: np.ndarray  # the answer: best point so far by (diverged, loss)
-    score: float  # its training score (`scores`)
+    score: float  # its training loss (+inf if none was finite)
+    diverged: int = 0  # its training rollouts that diverged
 
 
 class Trace(NamedTuple):
@@ -70,23 +72,9 @@ class Trace(NamedTuple):
         return self.entries[-1]
 
 
-def batch_size(keys) -> int:
-    """Rollouts per loss evaluation: PRNG keys (B, 2) or a PlantBatch."""
-    return int((keys.keys if hasattr(keys, "keys") and not isinstance(keys, jax.Array) else keys).shape[0])
-
-
 def rollout_cost(objective, T_full: float) -> float:
     """Rollout-equivalents of one loss evaluation of one point: B · T / T_full."""
     return batch_size(objective.keys) * objective.config.T / T_full
-
-
-def scores(aux) -> np.ndarray:
-    """One number per point that orders by (rollouts diverged, loss): the loss where no rollout
-    diverged, else DIVERGED_SCORE·(1 + diverged) plus the loss of the bounded ones, capped."""
-    loss = np.asarray(aux["loss"], dtype=np.float64)
-    diverged = np.asarray(aux["diverged"], dtype=np.float64)
-    bounded = np.where(np.isfinite(loss), np.minimum(loss, 0.1 * DIVERGED_SCORE), 0.1 * DIVERGED_SCORE)
-    return np.where((diverged == 0) & np.isfinite(loss), loss, DIVERGED_SCORE * (1.0 + diverged) + bounded)
 
 
 class Scaling(NamedTuple):
@@ -121,37 +109,40 @@ class Scaling(NamedTuple):
         return np.clip(x, self.lower, self.upper)
 
 
-def _evaluate(objective, phis: np.ndarray) -> np.ndarray:
-    return scores(objective.losses(jnp.asarray(phis)))
+def _evaluate(objective, phis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return rank_key(objective.losses(jnp.asarray(phis)))
 
 
 def _search(method: str, objective, phi0, budget: Budget, T_full: float, seed: int, box: Scaling,
             propose: Callable[[int], np.ndarray], learn: Callable[[np.ndarray, np.ndarray], None] | None,
             progress: Callable[[str], None] | None) -> Trace:
     """The loop both searches share: propose raw points x, score their projections onto the
-    bounds, tell the search the score plus the squared distance projected, keep the best."""
-    cost = rollout_cost(objective, T_full)
-    t0 = time.perf_counter()
-    best_phi = np.asarray(phi0, dtype=np.float64)
-    best = float(_evaluate(objective, best_phi[None])[0])
-    rollouts = cost
-    entries = [Entry(rollouts, time.perf_counter() - t0, best_phi, best)]
-    iteration = 0
-    while not budget.spent(rollouts, time.perf_counter() - t0, iteration):
-        x = propose(iteration)
-        inside = box.clip(x)
-        phis = box.to_phi(inside)
-        score = _evaluate(objective, phis)
-        rollouts += cost * len(phis)
-        if learn is not None:
-            learn(x, score + np.sum((x - inside) ** 2, axis=1))
-        i = int(np.argmin(score))
-        if score[i] < best:
-            best, best_phi = float(score[i]), phis[i]
-        iteration += 1
-        entries.append(Entry(rollouts, time.perf_counter() - t0, best_phi, best))
-        if progress and iteration % 10 == 0:
-            progress(f"{method} seed {seed}: iteration {iteration}, {rollouts:.0f} rollouts, {entries[-1].seconds:.0f} s, best {best:.4g}")
+    bounds, tell the search their ranks by (diverged, loss + the squared distance projected), and
+    keep the best by (diverged, loss)."""
+    with counting() as count:
+        t0 = time.perf_counter()
+        best_phi = np.asarray(phi0, dtype=np.float64)
+        diverged, loss = _evaluate(objective, best_phi[None])
+        best = (int(diverged[0]), float(loss[0]))
+        entries = [Entry(count.rollouts(T_full, 1.0), time.perf_counter() - t0, best_phi, best[1], best[0])]
+        iteration = 0
+        while not budget.spent(entries[-1].rollouts, time.perf_counter() - t0, iteration):
+            x = propose(iteration)
+            inside = box.clip(x)
+            phis = box.to_phi(inside)
+            diverged, loss = _evaluate(objective, phis)
+            if learn is not None:  # CMA-ES ranks, so the order's positions are its fitness
+                ranks = np.empty(len(phis))
+                ranks[order(diverged, loss + np.sum((x - inside) ** 2, axis=1))] = np.arange(len(phis))
+                learn(x, ranks)
+            i = int(order(diverged, loss)[0])
+            if (int(diverged[i]), float(loss[i])) < best:
+                best, best_phi = (int(diverged[i]), float(loss[i])), phis[i]
+            iteration += 1
+            entries.append(Entry(count.rollouts(T_full, 1.0), time.perf_counter() - t0, best_phi, best[1], best[0]))
+            if progress and iteration % 10 == 0:
+                progress(f"{method} seed {seed}: iteration {iteration}, {entries[-1].rollouts:.0f} rollouts, {entries[-1].seconds:.0f} s, "
+                         f"best {best[1]:.4g} ({best[0]} diverged)")  # fmt: skip
     return Trace(method, seed, entries)
 
 
@@ -236,40 +227,27 @@ def gradient_search(tuner, gradient_cost: float, *, reference_phi=None, progress
     until the step limit or patience), with its spending counted. Its answer after each step is
     the best full-horizon point so far, or the current point before the full-horizon stage.
 
-    Rollouts: each loss of one point costs B·T/T_full, each gradient `gradient_cost` times that;
-    the evaluations the tuner makes of its start (and of its normalising point) count too.
+    Rollouts: counted as the tuner evaluates (`ledger.counting`), its start's and its normalising
+    point's metrics and the multi-start search included: each loss of one point B·T/T_full, each
+    gradient `gradient_cost` times that.
     `reference_phi`: the point whose ISEs scale the loss after the multi-start search, where
     the start diverges (`Tuner.normalise_by`), instead of the point the search chose."""
     o = tuner.options
-    B = batch_size(tuner.train_keys)
-    short, full = o.short_T / o.T, 1.0
-
-    def cost(stage: int) -> float:
-        return B * (short if stage == 0 and o.short_steps else full)
-
-    t0 = time.perf_counter()
-    state, opt_state = tuner.initial(progress)
-    if reference_phi is not None:
-        tuner.normalise_by(reference_phi, state)
-    first = tuner.stage(0)
-    rollouts = cost(first) * (1 + (tuner.normaliser_phi is not None))  # the start (and the normalising point)
-    if o.starts > 1:
-        record = state.population
-        rollouts += cost(first) * (record["starts"] + record["keep"] * (record["steps"] * gradient_cost + 1))
-    entries = [Entry(rollouts, time.perf_counter() - t0, np.asarray(state.phi), math.inf)]
-    stages_seen = {first}
-    while not tuner.done(state):
-        stage = tuner.stage(state.step)
-        if stage not in stages_seen:  # a new stage evaluates the start (and the normalising point) on its horizon
-            stages_seen.add(stage)
-            rollouts += cost(stage) * (1 + (tuner.normaliser_phi is not None))
-        state, opt_state, row = tuner.step(state, opt_state)
-        rollouts += cost(stage) * gradient_cost
-        answered = state.best_step >= 0
-        phi = state.best_phi if answered else state.accepted_phi
-        entries.append(Entry(rollouts, time.perf_counter() - t0, np.asarray(phi), state.best_loss if answered else math.inf))
-        if progress and state.step % 10 == 0:
-            progress(f"gradient seed {o.population_seed}: step {state.step}, {rollouts:.0f} rollouts, {entries[-1].seconds:.0f} s, loss {row['loss']:.4g}")
+    with counting() as count:
+        t0 = time.perf_counter()
+        state, opt_state = tuner.initial(progress)
+        if reference_phi is not None:
+            tuner.normalise_by(reference_phi, state)
+        entries = [Entry(count.rollouts(o.T, gradient_cost), time.perf_counter() - t0, np.asarray(state.phi), math.inf)]
+        while not tuner.done(state):
+            state, opt_state, row = tuner.step(state, opt_state)
+            answered = state.best_step >= 0
+            phi = state.best_phi if answered else state.accepted_phi
+            entries.append(Entry(count.rollouts(o.T, gradient_cost), time.perf_counter() - t0, np.asarray(phi),
+                                 state.best_loss if answered else math.inf, state.best_diverged if answered else 0))  # fmt: skip
+            if progress and state.step % 10 == 0:
+                progress(f"gradient seed {o.population_seed}: step {state.step}, {entries[-1].rollouts:.0f} rollouts, "
+                         f"{entries[-1].seconds:.0f} s, loss {row['loss']:.4g}")  # fmt: skip
     return Trace("gradient", o.population_seed, entries)
 
 

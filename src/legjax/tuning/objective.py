@@ -24,6 +24,7 @@ from legjax.checks import InputError
 from legjax.config import Config, Params
 from legjax.metrics import rollout_metrics
 from legjax.scan import default_checkpoint
+from legjax.tuning import ledger
 from legjax.tuning.space import TuningSpace
 
 GRADIENT_MODES = ("reverse", "forward")
@@ -109,6 +110,13 @@ def batch_metrics(config: Config, params: Params, keys, checkpoint: int | None =
 
 # Compiled once per (Config, checkpoint) and batch shape, whatever the gains, keys or tuner instance.
 batch_metrics_jit = precompilable(jax.jit(batch_metrics, static_argnums=(0, 3)), static_argnums=(0, 3))
+
+
+def start_metrics(config: Config, params: Params, keys) -> dict[str, jax.Array]:
+    """`batch_metrics_jit` of a point a tuner scores its loss by (the start, the normalising
+    point), counted as one loss evaluation (`legjax.tuning.ledger`)."""
+    ledger.add("loss", config.T, keys)
+    return batch_metrics_jit(config, params, keys)
 
 EVALUATION_CHUNK = 64  # rollouts per call of `chunked_batch_metrics`: the corner set's size
 
@@ -273,14 +281,17 @@ class Objective(NamedTuple):
     norm: Normalisers
 
     def __call__(self, phi):
+        ledger.add("gradient", self.config.T, self.keys)
         return _evaluate(self.config, self.space, self.weights, self.aggregate, self.mode, self.params, self.keys, self.norm, phi)
 
     def losses(self, phis):
         """aux (loss, ISEs, diverged) of each row of phis, without gradients."""
+        ledger.add("loss", self.config.T, self.keys, phis.shape[0])
         return _population_losses(self.config, self.space, self.weights, self.aggregate, self.params, self.keys, self.norm, phis)
 
     def gradients(self, phis):
         """(gradient, aux) of each row of phis."""
+        ledger.add("gradient", self.config.T, self.keys, phis.shape[0])
         return _population_evaluate(self.config, self.space, self.weights, self.aggregate, self.mode, self.params, self.keys, self.norm, phis)
 
     def programs(self, phi, population: tuple[int, int] | None = None) -> list[tuple]:

@@ -40,6 +40,7 @@ from legjax.tuning.objective import (
     make_objective,
     normalisers_of,
     robust_penalty,
+    start_metrics,
 )
 from legjax.tuning.options import TuneOptions
 from legjax.tuning.population import population_search, sample_starts, shared_rows, typical_normalisers
@@ -182,7 +183,7 @@ class Tuner:
             reference = params
             if self.normaliser_phi is not None and self._start_diverges(stage):
                 reference = params._replace(gains=self.space.decode(jnp.asarray(self.normaliser_phi), params.gains))
-            metrics = self.baseline_metrics[stage] if reference is params else batch_metrics_jit(config, reference, self.train_keys)
+            metrics = self.baseline_metrics[stage] if reference is params else start_metrics(config, reference, self.train_keys)
             self.norms[stage] = normalisers_of(metrics)
             self._objectives[stage] = make_objective(config, params, self.space, self.train_keys, self.weights, self.norms[stage],
                                                      self.options.mode, Aggregate.parse(self.options.aggregate))  # fmt: skip
@@ -196,7 +197,7 @@ class Tuner:
         """The start's metrics on the stage's training batch (computed once)."""
         if stage not in self.baseline_metrics:
             config, params = self._setup(stage)
-            self.baseline_metrics[stage] = batch_metrics_jit(config, params, self.train_keys)
+            self.baseline_metrics[stage] = start_metrics(config, params, self.train_keys)
         return self.baseline_metrics[stage]
 
     def baseline_loss(self) -> float:

@@ -31,6 +31,7 @@ import optax
 from legjax import cluster
 from legjax.checks import InputError
 from legjax.io import json_safe
+from legjax.tuning.ledger import bounded_losses
 from legjax.tuning.objective import Normalisers
 from legjax.tuning.space import TuningSpace
 
@@ -49,8 +50,9 @@ def sample_starts(space: TuningSpace, phi0: np.ndarray, n: int, spread: float, s
 
 
 def _score(aux) -> np.ndarray:
-    loss = np.asarray(aux["loss"], dtype=np.float64)
-    return np.where(np.isfinite(loss) & (np.asarray(aux["diverged"]) == 0), loss, np.inf)
+    """The members' losses, +inf where a rollout diverged (`ledger.bounded_losses`): a start is chosen
+    from the points that stayed bounded on every training rollout."""
+    return bounded_losses(aux)
 
 
 def typical_normalisers(aux) -> Normalisers | None:
