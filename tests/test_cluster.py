@@ -120,10 +120,11 @@ def test_a_process_that_dies_stops_the_other_with_one_line_and_the_study_resumes
     assert code == 1 and len(lines) == 1, err
     assert lines[0].startswith("python -m legjax.mc: error: process 0 of 2: "), lines[0]
     assert "process 1 stopped sending heartbeats for 3 s" in lines[0], lines[0]
-    # The heartbeat timeout, not a closed connection (a killed process is found in about a second)
-    # nor the study's end (summary.json below): JAX's service polls the heartbeats, so up to about
-    # twice the timeout.
-    assert heartbeat - 0.5 < stopped < 2 * heartbeat + 5, stopped
+    # The heartbeat timeout (the message above), not the study's end (summary.json below). XLA's
+    # coordination agent sends a heartbeat every half timeout, so the last one can precede the
+    # freeze by up to 1.5 s (measured 2.4 s after it with three test workers on two cores); the
+    # service polls them, so up to about twice the timeout after.
+    assert heartbeat / 2 - 0.5 < stopped < 2 * heartbeat + 5, stopped
     assert not (out / "summary.json").exists()
     on_disk = _chunk_files(out)
     assert 4 <= len(on_disk) < 100
