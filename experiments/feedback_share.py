@@ -9,8 +9,8 @@ the true leg is the nominal model (plant factors 1, true delay D', no encoder bi
 no noise), the Smith correction y(t − D) − ŷ(t − D') vanishes once the start has passed, and the
 two loops are one: their settled error is the same floor, the inner loop's tracking of the drawn
 reference under the drawn disturbance. The feedback can only remove what the other knobs add
-above that floor, so cut / floor bounds the ablation's ratio for these gains, whatever the outer
-loop does with its measurement. Every study is `python -m legjax.mc` on `--scenario realistic`
+above that floor, so cut / floor caps the ablation's ratio for these gains (up to the sampling
+noise of the medians), whatever the outer loop does with its measurement. Every study is `python -m legjax.mc` on `--scenario realistic`
 (seed 7, the model predictor and the family's 200 rad/s force sensor, as the tuner evaluates);
 OUT/<row>_<on|cut>/ holds each, and a study whose study.json holds the command it would run is
 reused. OUT/feedback_share.json and .md hold the table docs/tuning.md quotes.
@@ -75,7 +75,7 @@ def main(argv=None) -> int:
     floor = table[-1]["on"]["p50"]
     bound = table[0]["cut"]["p50"] / floor
     result = {"gains": args.gains, "n": args.n, "metric": METRIC, "rows": table, "floor_p50": floor,
-              "bound_cut_over_floor": bound, "measured_cut_over_on": table[0]["cut_over_on"]}  # fmt: skip
+              "cap_cut_over_floor": bound, "measured_cut_over_on": table[0]["cut_over_on"]}  # fmt: skip
     (out / "feedback_share.json").write_text(json.dumps(result, indent=2) + "\n")
     lines = [f"# The outer feedback's share: settled ISE θ1 (t ≥ 10 s, rad²·s), {args.n} realistic scenarios (mc seed 7)", "",
              f"Gains: `{args.gains}`. Written by `python -m experiments.feedback_share`.", "",
@@ -90,9 +90,10 @@ def main(argv=None) -> int:
         "nothing the model predictor does not know (y(t − D) = ŷ(t − D') once the start has passed): on and cut are the "
         f"same loop (cut / on {table[-1]['cut_over_on']:.2f}) and their settled error is this controller's floor, {floor:.4f} "
         "at the median. The outer feedback can only remove what the knobs add above it: with these gains the cut as drawn, "
-        f"{table[0]['cut']['p50']:.4f}, over the floor bounds the ablation's ratio at the median by {bound:.2f} (measured: "
-        f"{table[0]['cut_over_on']:.2f}). A ratio of 5 needs a floor (the tracking of the drawn reference) at most a quarter "
-        "of what the knobs add to the cut."
+        f"{table[0]['cut']['p50']:.4f}, over the floor caps the ablation's ratio at the median near {bound:.2f} (measured: "
+        f"{table[0]['cut_over_on']:.2f}). An estimate, not a bound: a perturbed draw can fall below the floor by chance, as "
+        "the no-load row's median does by 0.0001. A ratio of 5 needs a floor (the tracking of the drawn reference) at most a "
+        "quarter of what the knobs add to the cut."
     )
     lines += ["", verdict, ""]
     (out / "feedback_share.md").write_text("\n".join(lines))

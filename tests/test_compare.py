@@ -1,6 +1,7 @@
 """The optimizer comparison (issue 12): each method improves on its start on a tiny problem, the
 budget ledger counts what was run, and the report reads each method off at the paired budget."""
 
+import itertools
 import math
 
 import jax
@@ -41,7 +42,7 @@ def test_each_method_improves_on_its_start(tiny):
         np.testing.assert_allclose(_loss(objective.losses(trace.final.phi[None])), trace.final.score, rtol=1e-9)
         assert trace.final.diverged == 0
     trace = gradient_search(tuner, gradient_cost=3.0)
-    assert trace.final.score < 0.9 * start
+    assert trace.final.score < 0.9 * start and trace.final.diverged == 0
 
 
 def test_the_ledger_counts_what_each_method_ran(tiny):
@@ -54,7 +55,8 @@ def test_the_ledger_counts_what_each_method_ran(tiny):
     iterations = len(trace.entries) - 1
     assert trace.final.rollouts == B * (1 + 4 * iterations)  # the start, then 4 points an iteration
     assert trace.entries[-2].rollouts < 50.0 <= trace.final.rollouts  # stops at the first iteration past the budget
-    assert all(a.score >= b.score for a, b in zip(trace.entries, trace.entries[1:]))  # best so far never worsens
+    ranked = [(e.diverged, e.score) for e in trace.entries]
+    assert all(a >= b for a, b in itertools.pairwise(ranked))  # best so far never worsens, by (diverged, loss)
     # the gradient tuner without a population: the start's evaluation, then a gradient per step at 3 losses each
     g = gradient_search(Tuner(tuner.options), gradient_cost=3.0)
     assert len(g.entries) == 1 + tuner.options.steps

@@ -228,9 +228,9 @@ def test_a_gains_file_runs_with_the_structure_it_was_tuned_with(tmp_path):
 
 
 def test_a_tuners_gains_file_replays_with_its_runs_predictor_and_force_sensor(tmp_path):
-    """A tuner's gains.json records the run's options: `mc --gains` (and simulate, margins) replay
-    the gains with its predictor and force sensor, not the oracle and ideal sensing the bare
-    command defaults to (the realistic sp, tuned with the model predictor, replayed with the
+    """A tuner's gains.json records the run's options: `mc --gains` replays the gains with its
+    predictor and force sensor (simulate shares `_cli.apply_recorded_run_options`), not the oracle
+    and ideal sensing the bare command defaults to (the realistic sp, tuned with the model predictor, replayed with the
     oracle had a settled ISE θ1 of 0.0054 where its own held-out evaluation says 0.0081: another
     controller). An explicit option wins; a plain gains file keeps the defaults."""
     from legjax.mc_args import parser, study_of
@@ -254,6 +254,11 @@ def test_a_tuners_gains_file_replays_with_its_runs_predictor_and_force_sensor(tm
     assert replayed("--gains", str(tuned), "--predictor", "oracle", "--force-sensor", "delay") == ("oracle", "delay")
     assert replayed("--gains", str(plain)) == ("oracle", "ideal")
     assert replayed() == ("oracle", "ideal")
+    # A scenario family's force sensing, or a force_sensor knob, chooses instead of the file.
+    assert replayed("--gains", str(tuned), "--knob", "force_sensor=delay") == ("model", "delay")
+    ideal = tmp_path / "ideal.json"
+    ideal.write_text(json.dumps({"scheme": "sp", "gains": gains, "options": {"predictor": "model", "force_sensor": "ideal"}}))
+    assert replayed("--gains", str(ideal), "--scenario", "realistic") == ("model", "lowpass")  # the family's sensor
 
 
 def test_the_fingerprint_holds_the_build_but_not_the_device_count(monkeypatch, tmp_path):

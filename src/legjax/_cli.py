@@ -112,13 +112,17 @@ def add_force_sensor_arguments(parser, default: str | None = "ideal", default_te
 def apply_recorded_run_options(args) -> None:
     """Fill the predictor (sp), force sensor and force bandwidth that `args` leaves unset (None)
     from the run a `--gains` file records (`legjax.io.recorded_run_options`); the predictor is
-    then 'oracle' where neither says. Explicit options win."""
+    then 'oracle' where neither says. Explicit options win, and a --scenario or a force_sensor
+    knob chooses the force sensing instead of the file."""
     from legjax.io import recorded_run_options
 
     recorded = recorded_run_options(args.gains) if isinstance(args.gains, str) else {}
     if getattr(args, "predictor", "") is None:
         args.predictor = (recorded.get("predictor") if args.scheme == "sp" else None) or "oracle"
-    if getattr(args, "force_sensor", "") is None and "force_sensor" in recorded:
+    # The family's force sensing (--scenario, or a force_sensor knob) wins over the file's.
+    chosen_by_scenario = getattr(args, "scenario", None) is not None or any(
+        str(k).startswith("force_sensor=") for k in (getattr(args, "knob", None) or []))  # fmt: skip
+    if getattr(args, "force_sensor", "") is None and "force_sensor" in recorded and not chosen_by_scenario:
         args.force_sensor = recorded["force_sensor"]
         if getattr(args, "force_bandwidth", "") is None and args.force_sensor == "lowpass":  # the run's, for the run's sensor
             args.force_bandwidth = recorded.get("force_bandwidth")

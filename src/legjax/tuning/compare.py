@@ -13,7 +13,7 @@ import numpy as np
 from legjax.checks import InputError
 
 # /2: CMA-ES draws from its own stream (derivative_free.optimizer_key); runs of /1 are not reused.
-FORMAT = "legjax-compare/2"
+FORMAT = "legjax-compare/3"  # /3: ledgers counted where the loss is evaluated (legjax.tuning.ledger)
 
 
 METHODS = ("gradient", "cma-es", "cma-es-box", "random")
@@ -105,7 +105,7 @@ def _held_out_objective(tuner, reference):
     import jax
     import jax.numpy as jnp
 
-    from legjax.tuning.objective import batch_metrics_jit, make_objective, normalisers_of  # held-out: not counted
+    from legjax.tuning.objective import batch_metrics_jit, make_objective, normalisers_of
 
     keys = jnp.stack([jax.random.PRNGKey(s) for s in tuner.options.test_seeds])
     params = tuner.params
@@ -147,7 +147,8 @@ def run_job(scheme: str, seed: int, quick: bool, progress=print, budget_factor: 
         end = done["gradient"]["entries"][-1]
         budget = Budget(budget_factor * end["rollouts"], budget_factor * end["seconds"])
     else:
-        cost = measure_gradient_cost(tuner.objective(1), phi0, repeats=2 if quick else 5)
+        # measured on a tuner of its own: the search's tuner must evaluate its start inside its count
+        cost = measure_gradient_cost(_tuner(options, reference).objective(1), phi0, repeats=2 if quick else 5)
         progress(f"{scheme} seed {seed}: a gradient costs {cost['ratio']:.2f} losses ({cost['gradient_s']:.3f} s against {cost['loss_s']:.3f} s)")
         traces["gradient"] = gradient_search(tuner, cost["ratio"], reference_phi=reference)
         g = traces["gradient"].final

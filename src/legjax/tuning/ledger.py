@@ -8,7 +8,8 @@ ranks its points by.
 Every evaluation of the tuning loss goes through `legjax.tuning.objective` (an `Objective` call,
 its `losses` or `gradients`, or `start_metrics` for the start's and the normalising point's
 ISEs), and each adds what it ran while a count is open: B rollouts of horizon T for each point,
-loss evaluations and gradient evaluations apart. A gradient costs `gradient_cost` losses (a
+loss evaluations and gradient evaluations apart (in a multi-process run, each process counts
+the block of a population it evaluates, padding included). A gradient costs `gradient_cost` losses (a
 measured ratio, `derivative_free.measure_gradient_cost`). The budget ledger of the optimizer study
 reads these counts, so it holds what the code ran, not what a formula expects it to run.
 
@@ -19,6 +20,7 @@ on the loss, `Tuner.step`), and the multi-start search keeps only points with no
 """
 
 import contextlib
+import threading
 from collections.abc import Iterator
 
 import jax
@@ -31,9 +33,12 @@ def batch_size(keys) -> int:
 
 
 class Count:
-    """Rollout-seconds (B rollouts of T s count B·T) evaluated while the count was open."""
+    """Rollout-seconds (B rollouts of T s count B·T) evaluated while the count was open, by the
+    thread that opened it (legjax.ahead's compiling thread evaluates nothing, and another thread's
+    work is not this search's)."""
 
     def __init__(self):
+        self.thread = threading.get_ident()
         self.loss_seconds = 0.0
         self.gradient_seconds = 0.0
         self.calls = 0
@@ -62,7 +67,7 @@ def add(kind: str, T: float, keys, points: int = 1) -> None:
     if not _OPEN:
         return
     amount = batch_size(keys) * float(T) * int(points)
-    for count in _OPEN:
+    for count in (c for c in _OPEN if c.thread == threading.get_ident()):
         count.calls += 1
         if kind == "gradient":
             count.gradient_seconds += amount
