@@ -124,8 +124,8 @@ def apply_recorded_run_options(args) -> None:
         str(k).startswith("force_sensor=") for k in (getattr(args, "knob", None) or []))  # fmt: skip
     if getattr(args, "force_sensor", "") is None and "force_sensor" in recorded and not chosen_by_scenario:
         args.force_sensor = recorded["force_sensor"]
-        if getattr(args, "force_bandwidth", "") is None and args.force_sensor == "lowpass":  # the run's, for the run's sensor
-            args.force_bandwidth = recorded.get("force_bandwidth")
+    if getattr(args, "force_bandwidth", "") is None and getattr(args, "force_sensor", None) == "lowpass":
+        args.force_bandwidth = recorded.get("force_bandwidth")  # the run's bandwidth (recorded only for its lowpass sensor)
 
 
 # (argparse dest, Config field) of the rhmpc options

@@ -20,6 +20,7 @@ from legjax._cli import (
     add_force_sensor_arguments,
     add_saturation_argument,
     announce_float64,
+    apply_recorded_run_options,
     fail,
     start_jax,
 )
@@ -58,18 +59,12 @@ def _parser() -> ArgumentParser:
 
 
 def _configure(args):
-    from legjax.io import recorded_run_options
     from legjax.run import configure
 
-    recorded = recorded_run_options(args.gains) if args.gains else {}
-    predictor = args.predictor or (recorded.get("predictor") if args.scheme == "sp" else None) or "oracle"
+    apply_recorded_run_options(args)  # the gains file's predictor and force sensor, unless given
     fields = {}
-    force_sensor = args.force_sensor or recorded.get("force_sensor")
-    if force_sensor is not None:
-        fields["force_sensor"] = force_sensor
-    bandwidth = args.force_bandwidth
-    if bandwidth is None and force_sensor == "lowpass":  # the run's bandwidth, only for the run's sensor
-        bandwidth = recorded.get("force_bandwidth")
+    if args.force_sensor is not None:
+        fields["force_sensor"] = args.force_sensor
     for name in ("force_law", "order"):
         if getattr(args, name) is not None:
             fields[name] = getattr(args, name)
@@ -78,8 +73,8 @@ def _configure(args):
     # The horizon only bounds the delays configure accepts: the linear model has none.
     longest = max([d for d in (args.delay, args.predictor_delay) if d is not None and math.isfinite(d)], default=0.0)
     return configure(args.scheme, disturbance="none", T=max(30.0, math.ceil(longest) + 1.0), delay=args.delay,
-                     predictor_delay=args.predictor_delay, saturation=args.saturation, predictor=predictor, gains=args.gains,
-                     force_bandwidth=bandwidth, **fields)  # fmt: skip
+                     predictor_delay=args.predictor_delay, saturation=args.saturation, predictor=args.predictor, gains=args.gains,
+                     force_bandwidth=args.force_bandwidth, **fields)  # fmt: skip
 
 
 def report(lin, m, config) -> dict:

@@ -41,7 +41,6 @@ class Count:
         self.thread = threading.get_ident()
         self.loss_seconds = 0.0
         self.gradient_seconds = 0.0
-        self.calls = 0
 
     def rollouts(self, T_full: float, gradient_cost: float) -> float:
         """Rollout-equivalents of horizon T_full: losses at one each, gradients at gradient_cost."""
@@ -68,7 +67,6 @@ def add(kind: str, T: float, keys, points: int = 1) -> None:
         return
     amount = batch_size(keys) * float(T) * int(points)
     for count in (c for c in _OPEN if c.thread == threading.get_ident()):
-        count.calls += 1
         if kind == "gradient":
             count.gradient_seconds += amount
         else:
