@@ -121,16 +121,18 @@ class History:
 
 def simulate(scheme, d_seq, dt=1e-3, gains=None, saturate=False, limit=200.0, delay=0.0, sensor=False,
              predictor="oracle", leso="zoh", order=None, p_true=P, control_delay=0.0, force_sensor="ideal",
-             force_bandwidth=200.0):  # fmt: skip
+             force_bandwidth=200.0, force_reference="direct"):  # fmt: skip
     """Closed loop on t_k = k·dt for len(d_seq) samples; returns a dict of arrays.
 
     force_sensor 'delay' or 'lowpass': the controller feeds back f_m, the sensor's output, which
     starts at f_d(0) and after each step becomes a·f_m + (1 − a)·f of that step's force, a = 0 for
     'delay' and exp(−ω_f·dt) for 'lowpass'; the command is then explicit and the force it causes
-    is the leg's (no algebraic loop)."""
+    is the leg's (no algebraic loop). force_reference 'matched': the feedback K_f (f̄_d − f_m) compares
+    f_m with f̄_d, f_d put through the same recursion (from f_d(0)); the feedforward stays f_d."""
     n = len(d_seq)
     x = np.array([1.5, 0.0])
     f_m = 50.0  # f_d(0)
+    f_bar = 50.0  # the sensor's model of f_d, from the same f_d(0)
     a_f = 0.0 if force_sensor == "delay" else math.exp(-force_bandwidth * dt)
     c = np.array([5.0, 1.0, 3.0, 5.0])
     out = {key: [] for key in ("theta1", "dtheta1", "f", "tau", "tau_applied", "measurement")}
@@ -195,10 +197,13 @@ def simulate(scheme, d_seq, dt=1e-3, gains=None, saturate=False, limit=200.0, de
         if force_sensor == "ideal":
             f, tau, tau_app = solve_loop(x, d, tau_a, tau_b, limit, saturate, closed, p_true)
         else:
+            if force_reference == "matched" and scheme != "mpc":  # τ_a = τ0 + J (f_d + K_f f̄_d) instead of τ0 + J (1 + K_f) f_d
+                tau_a = tau_a + gains["Kf"] * leg_matrices(x[0], x[1])[5] * (f_bar - f_d)
             tau = tau_a + tau_b * f_m
             tau_app = np.clip(tau, -limit, limit) if saturate else tau
             f = accel_and_force(x, tau_app + d, p_true)[1]
             f_m = a_f * f_m + (1.0 - a_f) * f
+            f_bar = a_f * f_bar + (1.0 - a_f) * f_d
         for key, value in (("theta1", x[0]), ("dtheta1", x[1]), ("f", f), ("tau", tau), ("tau_applied", tau_app), ("measurement", meas)):
             out[key].append(value)
         x = rk4(x, tau_app + d, dt, p_true)

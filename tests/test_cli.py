@@ -100,6 +100,7 @@ BAD = [
     (["--scheme", "rhmpc", "--interval", "0.0015"], "mpc_interval=0.0015 must be a whole number (≥ 1) of steps dt=0.001"),
     (["--scheme", "rhmpc", "--saturation", "none"], "saturation=False does not apply to scheme 'rhmpc'"),
     (["--scheme", "smc", "--horizon", "5"], "mpc_horizon=5 applies only to scheme 'rhmpc'"),
+    (["--scheme", "mpc", "--force-reference", "matched"], "force_reference='matched' applies only to the schemes with an SMC"),
     ([], "the following arguments are required: --scheme"),
 ]
 

@@ -146,7 +146,7 @@ def rhmpc_options(args) -> dict:
 
 
 def add_scenario_arguments(parser, defaults: str = "") -> None:
-    """--scenario, --knob, --outer-feedback, --z0-mode and --force-law (MODEL.md §9), shared by
+    """--scenario, --knob, --outer-feedback, --z0-mode, --force-law and --force-reference (MODEL.md §9), shared by
     simulate, mc and tune; `scenario_options(args)` turns them into a Family and Config fields.
     defaults: a note on the command's own defaults, appended to --scenario's help."""
     from legjax.config import FORCE_LAWS, OUTER_FEEDBACK, Z0_MODES
@@ -167,6 +167,15 @@ def add_scenario_arguments(parser, defaults: str = "") -> None:
                         help="sp: the filtered Smith predictor, its time constant the gain Tf (default off)")
     parser.add_argument("--force-law", default=None, choices=FORCE_LAWS,
                         help="SMC force law: proportional (Eq. 19, the default) or integral (adds K_i of the gains)")
+    add_force_reference_argument(parser, "direct")
+
+
+def add_force_reference_argument(parser, default_text: str) -> None:
+    from legjax.config import FORCE_REFERENCES
+
+    parser.add_argument("--force-reference", default=None, choices=FORCE_REFERENCES,
+                        help="what the SMC's force feedback compares the sampled force with: direct (f_d, the paper's) or matched "
+                             f"(f_d through the force sensor's model, which removes the sensor's lag from the tracking); default {default_text}")  # fmt: skip
 
 
 def scenario_options(args):
@@ -185,7 +194,8 @@ def scenario_options(args):
         fam = family(args.scenario or "paper", **knobs)  # Family checks every knob and its force sensor
         if getattr(args, "force_sensor", None) is not None:
             fam = dataclasses.replace(fam, force_sensor=args.force_sensor)
-    fields = {name: getattr(args, name) for name in ("outer_feedback", "z0_mode", "force_law") if getattr(args, name) is not None}
+    fields = {name: getattr(args, name) for name in ("outer_feedback", "z0_mode", "force_law", "force_reference")
+              if getattr(args, name, None) is not None}
     if args.smith_filter is not None:
         fields["smith_filter"] = args.smith_filter == "on"
     return fam, fields

@@ -32,6 +32,7 @@ SMC_REFERENCES = ("setpoint", "feedforward")
 FORCE_SENSORS = ("ideal", "delay", "lowpass")
 OUTER_FEEDBACK = ("on", "cut")
 FORCE_LAWS = ("proportional", "integral")
+FORCE_REFERENCES = ("direct", "matched")
 Z0_MODES = ("absolute", "relative", "bumpless")
 DELAY_SCHEMES = ("ladrc4", "sp")  # the paper's third group: sensor, 2 s delay, saturation
 
@@ -76,6 +77,12 @@ class Config:
       (the paper's): no load step, and a load ≠ 0 is refused.
     force_law: the SMC's force law: 'proportional' (Eq. 19, the paper's) or 'integral' (adds
       K_i ξ, ξ̇ = f_d − f_m on the regular set; `legjax.controllers.smc`). Schemes with an SMC only.
+    force_reference: what the SMC's force feedback compares the sampled force f_m with: 'direct'
+      (f_d itself, the paper's) or 'matched' (f̄_d, f_d passed through the force sensor's own model,
+      one step late and for 'lowpass' filtered at `Params.force_bandwidth`, so that f_m = f̄_d
+      exactly when f = f_d: without it the loop tracks the sensor's lag, f − f_d ≈ ḟ_d/ω_f;
+      docs/model.md). The feedforward f_d is unchanged. With the ideal sensor the model is the
+      identity and 'matched' is 'direct'. Schemes with an SMC only.
     smith_filter: the filtered Smith predictor (sp only): the correction y − ŷ(t − D') passes a
       first-order lowpass of time constant `gains.Tf` before it reaches the LESO
       (`controllers.smith_predictor.filtered_correction`); False (the paper's): none.
@@ -115,6 +122,7 @@ class Config:
     sensor_errors: bool = False
     load_step: bool = False
     force_law: str = "proportional"
+    force_reference: str = "direct"
     outer_feedback: str = "on"
     z0_mode: str = "absolute"
     smith_filter: bool = False
@@ -130,11 +138,14 @@ class Config:
         one_of("outer_feedback", self.outer_feedback, OUTER_FEEDBACK)
         one_of("z0_mode", self.z0_mode, Z0_MODES)
         one_of("force_law", self.force_law, FORCE_LAWS)
+        one_of("force_reference", self.force_reference, FORCE_REFERENCES)
         for name in ("sensor_errors", "load_step", "smith_filter", "sensor_delay_varies"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise InputError(f"{name}={getattr(self, name)!r} must be True or False")
         if self.force_law != "proportional" and self.scheme in ("mpc", "rhmpc"):
             raise InputError(f"force_law={self.force_law!r} applies only to the schemes with an SMC, not {self.scheme!r}")
+        if self.force_reference != "direct" and self.scheme in ("mpc", "rhmpc"):
+            raise InputError(f"force_reference={self.force_reference!r} applies only to the schemes with an SMC, not {self.scheme!r}")
         if self.outer_feedback == "cut" and self.scheme != "sp":
             raise InputError(f"outer_feedback='cut' applies only to scheme 'sp' (the LESO then sees the predictor's ŷ alone), not {self.scheme!r}")
         if self.smith_filter and self.scheme != "sp":

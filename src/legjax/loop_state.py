@@ -37,6 +37,7 @@ class LoopState(NamedTuple):
     model_x: tuple  # the model predictor's nominal leg (θ1, θ̇1), or ()
     control_buffer: jax.Array  # D^c delay line on u, or (0,)
     f_measured: tuple  # the sampled force sensor's output (f_m,), or () for the ideal sensor
+    f_ref_sensed: tuple  # (f̄_d,): f_d through the force sensor's model (Config.force_reference 'matched'), or ()
     force_integral: tuple  # the SMC's integral of the force error ξ (N·s), or () without an SMC
     smith_correction: tuple  # the filtered Smith predictor's correction c_f (rad), or ()
     mpc: tuple  # rhmpc's QP solution (a controllers.rhmpc.Warm), whose first move is the torque held, or ()

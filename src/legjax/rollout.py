@@ -80,13 +80,15 @@ def _initial_state(config: Config, params: Params, pre: Precomputed, noise0=None
     x0 = (params.x0[0], params.x0[1])
     state = LoopState(
         x=x0, z=(), sensor=(), sensor_buffer=empty, predictor_sensor=(), predictor_buffer=empty, model_x=(),
-        control_buffer=empty, f_measured=(), force_integral=(), smith_correction=(), mpc=(), diverged=jnp.asarray(False),
+        control_buffer=empty, f_measured=(), f_ref_sensed=(), force_integral=(), smith_correction=(), mpc=(), diverged=jnp.asarray(False),
         t_diverged=jnp.asarray(-1.0, dtype=dtype),
     )  # fmt: skip
     if has_force_integral(config):
         state = state._replace(force_integral=(jnp.zeros_like(x0[0]),))
     if config.force_sensor != "ideal":  # before the first sample, the sensor reads the reference f_d(0)
         state = state._replace(f_measured=(reference(params.reference, jnp.zeros_like(x0[0])).f,))
+    if config.force_reference == "matched" and state.f_measured:  # the sensor's model, started where the sensor is
+        state = state._replace(f_ref_sensed=state.f_measured)
     if config.scheme == "rhmpc":  # no plan yet: the first is made at k = 0, its rate cost against τ = 0
         state = state._replace(mpc=cold_start(config.mpc_moves, dtype))
     if config.scheme not in LADRC_SCHEMES:
@@ -143,12 +145,16 @@ def _step(config: Config, params: Params, pre: Precomputed, state: LoopState, in
         nxt["mpc"] = _rhmpc_plan(config, params, state._replace(x=x_measured), k)
     force_noise = None if noise is None else params.noise.force * noise[3]
     loop, fed_back, terms = inner_loop(config, params, params.plant, x, ref, u, d, state.f_measured, nxt.get("mpc", ()),
-                                        x_measured=x_measured, force_noise=force_noise, force_integral=state.force_integral)  # fmt: skip
+                                        x_measured=x_measured, force_noise=force_noise, force_integral=state.force_integral,
+                                        f_ref_sensed=state.f_ref_sensed)  # fmt: skip
+    f_compared = state.f_ref_sensed[0] if state.f_ref_sensed else ref.f  # what the force feedback compares f_m with
     if state.force_integral:
-        nxt["force_integral"] = (force_integral_update(config, params, terms, state.force_integral[0], ref.f, fed_back),)
+        nxt["force_integral"] = (force_integral_update(config, params, terms, state.force_integral[0], f_compared, fed_back),)
     if state.f_measured:  # the sensor samples this step's force; the controller sees it next step
         a = jnp.exp(-params.force_bandwidth * dt) if config.force_sensor == "lowpass" else 0.0
         nxt["f_measured"] = (a * state.f_measured[0] + (1.0 - a) * loop.f,)
+        if state.f_ref_sensed:  # and its model samples this step's reference the same way
+            nxt["f_ref_sensed"] = (a * state.f_ref_sensed[0] + (1.0 - a) * ref.f,)
     nxt["x"] = rk4_step(params.plant, x, (loop.tau_applied[0] + d0, loop.tau_applied[1] + d1), dt)
 
     candidate = state._replace(**nxt)

@@ -131,7 +131,7 @@ def finish(tuner, state, out: Path, elapsed: float, say: Say) -> int:
         "gains": gains_to_dict(tuned),
         # What the gains mean: `simulate --gains` and `mc --gains` replay the loop with this structure.
         "structure": {"order": tuner.config.order, "z0_mode": tuner.config.z0_mode, "force_law": tuner.config.force_law,
-                      "smith_filter": tuner.config.smith_filter},
+                      "force_reference": tuner.config.force_reference, "smith_filter": tuner.config.smith_filter},
         "baseline_gains": gains_to_dict(tuner.params.gains),
         "tuned": tuner.space.labels,
         "loss": {

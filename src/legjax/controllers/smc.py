@@ -45,12 +45,15 @@ def smc_torque(
     f_d: jax.Array,
     force_integral: jax.Array | None = None,
     force_weight: jax.Array | None = None,
+    f_compared: jax.Array | None = None,
 ) -> tuple[tuple, tuple]:
     """Eq. (19): τ = M L θ̈r + C L θ̇r + G + K_p L r1 + Jᵀ f†, f† = f_d + K_f (f_d − f) + K_i ξ.
 
     terms are the controller's nominal model at the measured (undelayed) joint state;
     force_integral is ξ = ∫ w·(f_d − f_m) dt (N·s) and force_weight the regular-set weight w of
-    the integral law; None for the paper's law. Returns the pairs
+    the integral law; None for the paper's law. f_compared is the reference the feedback K_f (· − f)
+    compares the force with (Config.force_reference 'matched': f̄_d, f_d through the force sensor's
+    model); None for f_d itself. The feedforward is f_d either way. Returns the pairs
     (τ_a, τ_b) with τ_j = τ_a,j + τ_b,j f, so that the force loop can be solved exactly (MODEL.md §2).
     """
     dtheta1 = terms.dtheta[0]
@@ -63,7 +66,7 @@ def smc_torque(
     tau0 = [terms.ML[j] * ddtheta_r + terms.CL[j] * dtheta_r + terms.G[j] + gains.Kp[j] * L[j] * r1 for j in range(2)]
     if force_integral is not None:  # the integral law: f† = f_d + w·[K_f (f_d − f) + K_i ξ]
         w = 1.0 if force_weight is None else force_weight
-        f_ff = f_d + w * (gains.Kf * f_d + gains.Ki * force_integral)
+        f_ff = f_d + w * (gains.Kf * (f_d if f_compared is None else f_compared) + gains.Ki * force_integral)
         return tuple(tau0[j] + terms.J[j] * f_ff for j in range(2)), tuple(-(w * gains.Kf) * terms.J[j] for j in range(2))
-    f_ff = (1.0 + gains.Kf) * f_d
+    f_ff = (1.0 + gains.Kf) * f_d if f_compared is None else f_d + gains.Kf * f_compared
     return tuple(tau0[j] + terms.J[j] * f_ff for j in range(2)), tuple(-gains.Kf * terms.J[j] for j in range(2))

@@ -55,6 +55,7 @@ class TuneOptions:
     knobs: tuple = ()  # (name, value) overrides of the family's knobs
     z0_mode: str = "absolute"  # Config.z0_mode (LADRC schemes): 'relative'/'bumpless' start the LESO at its first measurement
     force_law: str = "proportional"  # Config.force_law: 'integral' adds the tunable K_i
+    force_reference: str = "direct"  # Config.force_reference: 'matched' compares f_m with f_d through the sensor's model
     smith_filter: bool = False  # Config.smith_filter (sp): the filtered Smith predictor, its tunable Tf
     reference_feedforward: bool = False  # tune the LADRC's reference feedforward k_rf (controllers.ladrc.ladrc_control)
     # A cascade (LADRC schemes): tune its SMC inner loop alone first (inner_options), then start from
@@ -263,6 +264,8 @@ class TuneOptions:
             extra["z0_mode"] = self.z0_mode
         if self.force_law != "proportional":
             extra["force_law"] = self.force_law
+        if self.force_reference != "direct":
+            extra["force_reference"] = self.force_reference
         if self.smith_filter:
             extra["smith_filter"] = True
         fam = self.family
