@@ -110,3 +110,19 @@ def test_the_gradient_through_a_sampled_force_sensor_is_the_central_differences(
     fd = (float(cost(zero + h)) - float(cost(zero - h))) / (2 * h)
     assert abs(fd) > 1e-6  # the direction moves the cost
     np.testing.assert_allclose(float(slope), fd, rtol=1e-6)
+
+
+def test_the_figures_table2_baseline_is_stable_under_a_sampled_sensor():
+    """before_after.png's "before" outside the scenario families: Table 2 as it is under ideal
+    sensing; under a sampled sensor, where its K_f = 140 is unstable by construction, the K_f the
+    search starts from (90 % of the limit), named in the label."""
+    from legjax.force_loop import sampled_kf_limit
+    from legjax.tune_finish import figure_baseline
+    from legjax.tuning.options import TuneOptions
+
+    _, params, label = figure_baseline(TuneOptions("smc"))
+    assert float(params.gains.Kf) == 140.0 and label == "Table 2"
+    config, params, label = figure_baseline(TuneOptions("smc", force_sensor="lowpass", saturation=200.0))
+    limit = sampled_kf_limit(config, params)
+    assert limit == pytest.approx(10.033, abs=1e-3) and float(params.gains.Kf) == pytest.approx(0.9 * limit)
+    assert label == "Table 2, K_f = 9.03" and config.force_sensor == "lowpass" and config.saturation

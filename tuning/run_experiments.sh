@@ -40,5 +40,8 @@ tune sp_ideal_force --scheme sp "${PAPER_SP[@]}" --force-sensor ideal
 tune sp_paper_structure --scheme sp "${PAPER_SP[@]}" --order 4 --tune omega_o,omega_c,b0,Kp,Kf,Delta,k_ff,z0
 # The receding-horizon MPC (not in the paper), the fair MPC baseline of claim C1.
 tune rhmpc --scheme rhmpc
+# smc at rhmpc's budget: ±200 N·m and the lowpass force sensor (issue 27), then the two side by side.
+tune smc_saturated --scheme smc --saturation 200 --force-sensor lowpass
+python -m experiments.rhmpc_vs_smc
 # The paper's claim on tuned gains: LADRC-SMC (N = 4, sensor) with the 2 s delay and no predictor.
 tune ladrc4 --scheme ladrc4

@@ -9,6 +9,7 @@ piecewise linear and the fixed point is found exactly by trying the nine pattern
 (each joint free, clipped at +limit or at −limit) and keeping the consistent one.
 """
 
+import math
 from typing import NamedTuple
 
 import jax
@@ -121,3 +122,13 @@ def sampled_force_loop(
     applied = tuple(jnp.clip(tau[j], -torque_limit, torque_limit) for j in range(2)) if saturate else tau
     f = _safe_divide(n[0] * (applied[0] + load[0]) + n[1] * (applied[1] + load[1]), jjt)
     return ForceLoopSolution(f, tau, applied)
+
+
+def sampled_kf_limit(config, params) -> float | None:
+    """(1 + a)/(1 − a), the proportional force loop's stability limit on K_f under a sampled force
+    sensor, a = exp(−ω_f·dt) for 'lowpass' and 0 for 'delay' (docs/model.md, 'Force sensing'), or
+    None under ideal sensing, where the loop is algebraic and K_f free."""
+    if config.force_sensor == "ideal":
+        return None
+    a = math.exp(-float(params.force_bandwidth) * config.dt) if config.force_sensor == "lowpass" else 0.0
+    return (1.0 + a) / (1.0 - a)

@@ -43,6 +43,29 @@ def scenario_evaluation(tuner, tuned, out: Path, say) -> dict:
     return evaluation
 
 
+def figure_baseline(options, baseline: str = "Table 2"):
+    """(Config, Params, label) of before_after.png's "before" outside the scenario families: the
+    paper's Table 2 in the paper's structure (its LESO order, k_pv = 0) under the run's conditions,
+    what the tuning improves on even where the search started elsewhere. Under a sampled force
+    sensor Table 2's K_f = 140 is unstable by construction, so K_f is then the one the search
+    starts from, 90 % of the sampled loop's limit (`Tuner._bound_sampled_force_loop`), and the
+    label says so."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from legjax.config import default_params
+    from legjax.force_loop import sampled_kf_limit
+
+    config, params = dataclasses.replace(options, order=None, delay_mismatch=0.0).setup(options.T)
+    gains, label = default_params(config).gains, baseline
+    limit = sampled_kf_limit(config, params)
+    if limit is not None and hasattr(gains, "Kf") and float(gains.Kf) >= limit:
+        gains = gains._replace(Kf=jnp.asarray(0.9 * limit, dtype=gains.Kf.dtype))
+        label = f"{baseline}, K_f = {0.9 * limit:.3g}"
+    return config, params._replace(gains=gains), label
+
+
 def plot_scenario(tuner, tuned, evaluation, path: Path, limit) -> None:
     """Table 2 in a fair setting (the paper's structure under ideal force sensing) and the tuned
     gains, over the first held-out scenario, its knobs in the title."""
@@ -69,12 +92,9 @@ def plot_scenario(tuner, tuned, evaluation, path: Path, limit) -> None:
 
 
 def finish(tuner, state, out: Path, elapsed: float, say: Say) -> int:
-    import dataclasses
-
     import jax
     import jax.numpy as jnp
 
-    from legjax.config import default_params
     from legjax.gains import PAPER_NAMES, gains_to_dict
     from legjax.io import git_commit, json_safe, write_csv, write_json
     from legjax.rollout import rollout
@@ -117,11 +137,11 @@ def finish(tuner, state, out: Path, elapsed: float, say: Say) -> int:
             key = jax.random.PRNGKey(options.test_seeds[0])
             # "Before" is the paper's Table 2 in the paper's structure (its LESO order, k_pv = 0), under
             # the run's conditions: what the tuning improves on, even where the search started elsewhere.
-            paper_config, paper_params = dataclasses.replace(options, order=None, delay_mismatch=0.0).setup(options.T)
-            base_traj = rollout(paper_config, paper_params._replace(gains=default_params(paper_config).gains), key)
+            paper_config, paper_params, label = figure_baseline(options, baseline)
+            base_traj = rollout(paper_config, paper_params, key)
             tuned_traj = rollout(tuner.config, tuner.params._replace(gains=tuned), key)
-            title = f"{PAPER_NAMES[options.scheme]}: {baseline} vs tuned, held-out seed {options.test_seeds[0]}, {tuner.config.force_sensor} force sensing"
-            plot_before_after(out / "before_after.png", base_traj, tuned_traj, limit, title, baseline)
+            title = f"{PAPER_NAMES[options.scheme]}: {label} vs tuned, held-out seed {options.test_seeds[0]}, {tuner.config.force_sensor} force sensing"
+            plot_before_after(out / "before_after.png", base_traj, tuned_traj, limit, title, label)
         plot_history(out / "loss.png", state.history, f"{options.scheme}: training loss", baseline)
     # gains.json comes last: its presence means the run finished, so an interrupted one resumes.
     run_info = json.loads((out / "run.json").read_text())

@@ -29,6 +29,7 @@ import optax
 
 from legjax.checks import InputError
 from legjax.config import Config, Params
+from legjax.force_loop import sampled_kf_limit
 from legjax.tuning.batches import train_batch
 from legjax.tuning.objective import (
     Aggregate,
@@ -132,10 +133,9 @@ class Tuner:
         upper bound becomes 90 % of that limit unless the user bounds K_f, and the start's K_f
         (Table 2's 140, unstable there) moves into the bounds, so that the search does not start
         from a loop unstable by construction. An untuned K_f above the limit is refused."""
-        if self.config.force_sensor == "ideal" or not hasattr(self.params.gains, "Kf"):
+        limit = sampled_kf_limit(self.config, self.params)
+        if limit is None or not hasattr(self.params.gains, "Kf"):
             return
-        a = math.exp(-float(self.params.force_bandwidth) * self.config.dt) if self.config.force_sensor == "lowpass" else 0.0
-        limit = (1.0 + a) / (1.0 - a)
         gains = self.params.gains  # SMCGains and LADRCSMCGains both hold Kf
         start = float(gains.Kf)
         kf = next((t for t in self.space.tunables if t.label == "Kf"), None)
