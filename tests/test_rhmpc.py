@@ -14,6 +14,7 @@ import pytest
 import reference_impl as ref
 
 import legjax
+from legjax.checks import InputError
 from legjax.controllers import rhmpc
 
 T = 2.0  # s: 200 control intervals, from the start-up transient into tracking
@@ -110,8 +111,11 @@ def run():
     return legjax.run("rhmpc", disturbance="uniform", T=T, seed=3)
 
 
+WEIGHTS = ("q_theta", "q_dtheta", "q_f", "r_dtau")  # the QP's cost weights (k_d acts only offset-free)
+
+
 def _weights(params):
-    return [float(v) for v in params.gains]
+    return [float(getattr(params.gains, name)) for name in WEIGHTS]
 
 
 def test_the_qps_agree_with_an_independent_construction_solved_by_osqp(run):
@@ -175,7 +179,7 @@ def test_the_rollout_gradient_through_the_qps_is_finite_across_the_singularity_a
     key = jax.random.PRNGKey(0)
 
     def metrics(log_w):
-        p = params._replace(gains=rhmpc.RHMPCGains(*jnp.exp(log_w)))
+        p = params._replace(gains=rhmpc.RHMPCGains(*jnp.exp(log_w), k_d=params.gains.k_d))
         return legjax.compute_metrics(legjax.rollout(config, p, key), config.dt)
 
     # Each jitted whole: one program for the gradient (forward and backward passes together, not
@@ -185,12 +189,12 @@ def test_the_rollout_gradient_through_the_qps_is_finite_across_the_singularity_a
     def ise(log_w):
         return float(evaluate(log_w)["ise_theta1"])
 
-    log_w = jnp.log(jnp.stack(list(params.gains)))
+    log_w = jnp.log(jnp.stack(_weights(params)))
     g = np.asarray(jax.jit(jax.grad(lambda log_w: metrics(log_w)["ise_theta1"]))(log_w))
     assert float(evaluate(log_w)["masked_fraction"]) > 0  # it does cross sin θ1 = 0
     assert np.all(np.isfinite(g)) and np.all(g != 0.0)
     h = 1e-4
-    for i, name in enumerate(rhmpc.RHMPCGains._fields):
+    for i, name in enumerate(WEIGHTS):
         e = np.zeros(4)
         e[i] = h
         fd = (ise(log_w + e) - ise(log_w - e)) / (2 * h)
@@ -214,3 +218,34 @@ def test_bad_options_are_refused_naming_the_value(options, message):
 def test_the_horizon_options_apply_only_to_rhmpc():
     with pytest.raises(ValueError, match="mpc_horizon=5 applies only to scheme 'rhmpc'"):
         legjax.Config("smc", mpc_horizon=5)
+
+
+def _load_step_error(offset_free: bool):
+    """θ1d − θ1 under a constant load of (20, −15) N·m from t = 3 s, no other disturbance."""
+    config, params = legjax.configure("rhmpc", T=8.0, disturbance="none", load_step=True, mpc_offset_free=offset_free)
+    load = params.disturbance._replace(load=jnp.asarray([20.0, -15.0]), load_time=jnp.asarray(3.0))
+    traj = legjax.rollout(config, params._replace(disturbance=load), jax.random.PRNGKey(0))
+    assert not bool(traj.diverged)
+    return np.asarray(traj.t), np.asarray(traj.theta_ref)[:, 0] - np.asarray(traj.theta)[:, 0]
+
+
+def test_offset_free_rhmpc_leaves_no_steady_error_under_a_constant_load():
+    """Without the disturbance estimate a constant load leaves a steady θ1 offset (the QP's model
+    does not know it); with it (Config.mpc_offset_free, k_d = 0.5) the estimate takes the load's
+    accelerating part and the offset decays (at the hand-set weights, slowly: 1 % of it is left
+    3 s after the load). Before the load the two loops are the same: the
+    estimate only sees the model's own one-interval prediction error."""
+    t, plain = _load_step_error(False)
+    _, free = _load_step_error(True)
+    before, settled = (t >= 1.0) & (t < 3.0), t >= 6.0
+    assert abs(plain[settled].mean()) > 0.1  # the offset the load leaves (0.18 rad at the hand-set weights)
+    assert abs(free[settled].mean()) < 0.05 * abs(plain[settled].mean())  # 0.0021 measured
+    np.testing.assert_allclose(free[before], plain[before], atol=1e-6)
+
+
+def test_offset_free_is_refused_where_it_does_not_apply():
+    with pytest.raises(InputError, match="mpc_offset_free=True applies only to scheme 'rhmpc'"):
+        legjax.Config("smc", mpc_offset_free=True)
+    gains = {**legjax.gains_to_dict(legjax.table2_gains("rhmpc")), "k_d": 0.0}
+    with pytest.raises(InputError, match=r"gain k_d=0.0 must be in \(0, 1\]"):
+        legjax.configure("rhmpc", gains=gains, mpc_offset_free=True)

@@ -129,15 +129,19 @@ def apply_recorded_run_options(args) -> None:
 
 
 # (argparse dest, Config field) of the rhmpc options
-_RHMPC_OPTIONS = (("horizon", "mpc_horizon"), ("moves", "mpc_moves"), ("interval", "mpc_interval"), ("qp_iterations", "qp_iterations"))
+_RHMPC_OPTIONS = (("horizon", "mpc_horizon"), ("moves", "mpc_moves"), ("interval", "mpc_interval"), ("qp_iterations", "qp_iterations"),
+                  ("offset_free", "mpc_offset_free"))  # fmt: skip
 
 
 def add_rhmpc_arguments(parser) -> None:
-    """--horizon, --moves, --interval and --qp-iterations of the receding-horizon MPC (rhmpc)."""
+    """--horizon, --moves, --interval, --qp-iterations and --offset-free of the receding-horizon MPC (rhmpc)."""
     parser.add_argument("--horizon", type=int, default=None, help="rhmpc: prediction intervals H (default 10)")
     parser.add_argument("--moves", type=int, default=None, help="rhmpc: free moves N_u ≤ H (default 3)")
     parser.add_argument("--interval", type=float, default=None, help="rhmpc: control interval Δt_c in s, a multiple of --dt (default 0.01)")
     parser.add_argument("--qp-iterations", type=int, default=None, help="rhmpc: ADMM iterations per QP (default 25)")
+    parser.add_argument("--offset-free", action="store_true", default=None,
+                        help="rhmpc: a joint-torque disturbance estimate in the prediction model, corrected every interval "
+                             "from the measured velocity with the gain k_d (constant loads leave no steady θ1 error)")  # fmt: skip
 
 
 def rhmpc_options(args) -> dict:

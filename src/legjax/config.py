@@ -65,7 +65,10 @@ class Config:
       held over each), N_u = mpc_moves free moves (interval i applies move min(i, N_u − 1)), and
       the solver iterations of each interval's QP (`legjax.controllers.rhmpc`). qp_solver:
       'boxosqp' (jaxopt, warm-started ADMM; the default, chosen by measurement) or 'qpax'
-      (interior point; needs `pip install qpax`; docs/performance.md, "rhmpc").
+      (interior point; needs `pip install qpax`; docs/performance.md, "rhmpc"). mpc_offset_free:
+      the prediction model adds a joint-torque disturbance estimate d̂, corrected every interval
+      from the measured velocity with the gain `RHMPCGains.k_d` (`legjax.controllers.rhmpc`), so
+      that a constant load leaves no steady θ1 error; False: no estimate, the program without it.
     min_hold: shortest sample-and-hold period (s) of the uniform disturbance that the rollout draws
       for: it draws ⌊T/min_hold⌋ + 1 intervals up front, and `DisturbanceParams.hold_time` may be any
       traced value ≥ min_hold (default 0.1 s, the Simulink block's sample time).
@@ -119,6 +122,7 @@ class Config:
     mpc_interval: float = 0.01
     qp_iterations: int = 25
     qp_solver: str = "boxosqp"
+    mpc_offset_free: bool = False
     sensor_errors: bool = False
     load_step: bool = False
     force_law: str = "proportional"
@@ -196,7 +200,7 @@ class Config:
 
     def _check_mpc(self):
         if self.scheme != "rhmpc":
-            for field in ("mpc_horizon", "mpc_moves", "mpc_interval", "qp_iterations", "qp_solver"):
+            for field in ("mpc_horizon", "mpc_moves", "mpc_interval", "qp_iterations", "qp_solver", "mpc_offset_free"):
                 if getattr(self, field) != Config.__dataclass_fields__[field].default:
                     raise InputError(f"{field}={getattr(self, field)!r} applies only to scheme 'rhmpc'")
             return
@@ -207,6 +211,8 @@ class Config:
         if self.mpc_moves > self.mpc_horizon:
             raise InputError(f"mpc_moves={self.mpc_moves!r} must not exceed mpc_horizon={self.mpc_horizon!r} (N_u ≤ H)")
         one_of("qp_solver", self.qp_solver, QP_SOLVERS)
+        if not isinstance(self.mpc_offset_free, (bool, np.bool_)):
+            raise InputError(f"mpc_offset_free={self.mpc_offset_free!r} must be True or False")
         if self.qp_solver == "qpax":
             try:
                 import qpax  # noqa: F401

@@ -65,6 +65,8 @@ _POSITIVE_GAINS = ("Kp", "Kf", "Delta", "omega_o", "omega_c", "b0", "k1", "k2", 
 # K_i = 0 is the paper's proportional force law (Eq. 19), k_rf = 0 the LADRC law of Eq. (27).
 _OPTIONAL_GAINS = {scheme: {"k_ff": 0.0, "k_pv": 0.0, "Ki": 0.0, "Tf": 0.0, "k_rf": 0.0} for scheme in ("ladrc", "ladrc4", "sp")}
 _OPTIONAL_GAINS["smc"] = {"Ki": 0.0}
+# rhmpc's disturbance-estimate gain (offset-free only; its hand-set value for files written before it).
+_OPTIONAL_GAINS["rhmpc"] = {"k_d": 0.5}
 
 
 def gain_names(scheme: str) -> tuple[str, ...]:
@@ -122,6 +124,8 @@ def check_gains(scheme: str, gains, order: int | None):
             raise InputError(f"gain k_ff={float(array)!r} must be in [0, 1] (0: set-point mode, 1: full feedforward)")
         if array is not None and name == "k_rf" and not 0.0 <= float(array) <= 1.0:
             raise InputError(f"gain k_rf={float(array)!r} must be in [0, 1] (0: Eq. 27's set-point law, 1: the reference's derivatives fed forward)")
+        if array is not None and name == "k_d" and not 0.0 < float(array) <= 1.0:
+            raise InputError(f"gain k_d={float(array)!r} must be in (0, 1] (the share of the velocity innovation the disturbance estimate takes per interval)")
         if array is not None and name == "k_pv" and not 0.0 <= float(array) <= 1.0:
             raise InputError(f"gain k_pv={float(array)!r} must be in [0, 1] (0: the predictor outputs S'(θ̂1), 1: θ̂1)")
         if array is not None and name == "k_pv" and scheme != "sp" and float(array) != 0.0:

@@ -76,7 +76,7 @@ STUDY_OPTIONS = ("scheme", "n", "seed", "disturbance", "mismatch", "delay", "pre
 
 # Options recorded since scenarios (a study.json without them is a study without a scenario), and --predictor-delay since
 # the margins (without it, D' = D).
-SCENARIO_OPTIONS = {"scenario": None, "knob": [], "outer_feedback": None, "z0_mode": None, "force_law": None, "force_reference": None, "corners": False,
+SCENARIO_OPTIONS = {"scenario": None, "knob": [], "outer_feedback": None, "z0_mode": None, "force_law": None, "force_reference": None, "offset_free": None, "corners": False,
                      "delay_mismatch": None, "predictor_delay": None}  # fmt: skip
 
 

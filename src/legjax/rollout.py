@@ -90,7 +90,7 @@ def _initial_state(config: Config, params: Params, pre: Precomputed, noise0=None
     if config.force_reference == "matched" and state.f_measured:  # the sensor's model, started where the sensor is
         state = state._replace(f_ref_sensed=state.f_measured)
     if config.scheme == "rhmpc":  # no plan yet: the first is made at k = 0, its rate cost against τ = 0
-        state = state._replace(mpc=cold_start(config.mpc_moves, dtype))
+        state = state._replace(mpc=cold_start(config.mpc_moves, dtype, x0 if config.mpc_offset_free else None))
     if config.scheme not in LADRC_SCHEMES:
         return state
     return state._replace(**initial_outer_state(config, params, pre, x0, noise0))
@@ -109,7 +109,7 @@ def _rhmpc_plan(config: Config, params: Params, state: LoopState, k: jax.Array):
         refs = jax.vmap(lambda t: reference(params.reference, t))(t)
         tau_prev = plan_of(warm, params.torque_limit)[0]  # held over the interval now ending
         return rhmpc_command(params.gains, params.nominal, x, warm, tau_prev, refs.theta1, refs.dtheta1, refs.f[:-1],
-                             params.torque_limit, settings)  # fmt: skip
+                             params.torque_limit, settings, first=k == 0)  # fmt: skip
 
     operand = (jnp.stack(state.x), state.mpc)
     return jax.lax.cond(k % config.mpc_steps == 0, replan, lambda operand: operand[1], operand)

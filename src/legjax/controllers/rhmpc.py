@@ -23,6 +23,15 @@ undelayed state x of the reduced leg (θ1, θ̇1):
      conditions;
   5. holds the first move τ^0 over the interval.
 
+Offset-free (`Config.mpc_offset_free`, docs/model.md): the prediction model of steps 1-2 takes a
+joint-torque disturbance estimate d̂ (2,), x_{i+1} = RK4(x_i, τ_i + d̂) and f(x, τ + d̂), held
+constant over the horizon. Before each plan d̂ is corrected from the velocity the last interval
+ended at: ν = θ̇1 − θ̂̇1, θ̂ the one-interval prediction from the last plan's state under the torque
+held and d̂; d̂⁺ = d̂ + k_d·b·ν/(bᵀb), b = ∂θ̂̇1/∂τ, the smallest correction that makes the prediction
+match when k_d = 1 (0 < k_d ≤ 1 filters it). A constant load then leaves no steady θ1 error. Only
+the component of the load that accelerates the leg is observable from θ1; the part the wall
+takes (along Jᵀ, which moves f but not the leg) is not estimated, so f is not offset-free.
+
 Why BoxOSQP and not qpax (measured, docs/performance.md 'rhmpc'): qpax's interior-point steps
 factorise with LAPACK, a custom call on XLA:CPU, and a loop that contains a custom call is never
 compiled as one function (XLA's SmallWhileLoopHoistingPass skips it), so every operation of the
@@ -52,6 +61,7 @@ class RHMPCGains(NamedTuple):
     q_dtheta: jax.Array  # on (θ̇1 − θ̇1d)² (s²/rad²)
     q_f: jax.Array  # on sin²θ1 (f − f_d)² (1/N²)
     r_dtau: jax.Array  # on |τ^j − τ^{j−1}|², the torque rate per interval (1/(N·m)²)
+    k_d: jax.Array = 0.5  # the disturbance estimate's correction per interval (offset-free only; 0 < k_d ≤ 1)
 
 
 def default_rhmpc() -> RHMPCGains:
@@ -60,7 +70,7 @@ def default_rhmpc() -> RHMPCGains:
 
     Not weakly typed, as the weights read from a dict or a gains file are not: the same rollout
     then compiles once for both (jit's cache tells weak types apart)."""
-    return RHMPCGains(*(jnp.asarray(w, dtype=float) for w in (1e4, 10.0, 10.0, 1.0)))
+    return RHMPCGains(*(jnp.asarray(w, dtype=float) for w in (1e4, 10.0, 10.0, 1.0, 0.5)))
 
 
 class Settings(NamedTuple):
@@ -101,27 +111,37 @@ def _move_of_interval(settings: Settings) -> list[int]:
 
 
 def condensed_qp(gains: RHMPCGains, plant, x: jax.Array, plan: jax.Array, tau_prev: jax.Array, theta1_d, dtheta1_d, f_d,
-                 torque_limit: jax.Array, settings: Settings):  # fmt: skip
+                 torque_limit: jax.Array, settings: Settings, d_hat: jax.Array | None = None):  # fmt: skip
     """The QP of one interval in the scaled moves u = τ_U/τ_max ∈ [−1, 1]^{2N_u}: (P, p) of
     min ½ uᵀPu + pᵀu, normalised so that tr P = 2 N_u.
 
     x: (2,) the measured state; plan: (N_u, 2) the previous interval's moves (N·m); tau_prev: (2,)
     the torque held over the last interval; theta1_d, dtheta1_d: (H + 1,) references at
-    t + iΔt_c, i = 0 … H; f_d: (H,) the force reference at t + iΔt_c, i = 0 … H−1.
+    t + iΔt_c, i = 0 … H; f_d: (H,) the force reference at t + iΔt_c, i = 0 … H−1; d_hat: (2,)
+    the joint-torque disturbance the model adds to every torque (offset-free), or None.
     """
+    def model_torque(tau):  # offset-free, the model's joints see τ + d̂
+        return tau if d_hat is None else tau + d_hat
+
+    def plant_predict(x, tau, interval):
+        return _predict(plant, x, model_torque(tau), interval)
+
+    def plant_force(x, tau):
+        return _force(plant, x, model_torque(tau))
+
     H, n = settings.horizon, 2 * settings.moves
     move = _move_of_interval(settings)
     ahead = jnp.concatenate([plan[1:], plan[-1:]])
     tau_bar = ahead[jnp.asarray(move)]  # (H, 2): the previous plan, one interval on
     def predict(x, tau):
-        x = _predict(plant, x, tau, settings.interval)
+        x = plant_predict(x, tau, settings.interval)
         return x, x
 
     x_bar = jnp.concatenate([x[None], jax.lax.scan(predict, x, tau_bar)[1]])  # (H + 1, 2)
 
-    A, B = jax.vmap(jax.jacfwd(lambda x, t: _predict(plant, x, t, settings.interval), argnums=(0, 1)))(x_bar[:-1], tau_bar)
+    A, B = jax.vmap(jax.jacfwd(lambda x, t: plant_predict(x, t, settings.interval), argnums=(0, 1)))(x_bar[:-1], tau_bar)
     def force_and_value(x, t):
-        f = _force(plant, x, t)
+        f = plant_force(x, t)
         return f, f
 
     (F_x, F_tau), f_bar = jax.vmap(jax.jacfwd(force_and_value, argnums=(0, 1), has_aux=True))(x_bar[:-1], tau_bar)
@@ -140,7 +160,7 @@ def condensed_qp(gains: RHMPCGains, plant, x: jax.Array, plan: jax.Array, tau_pr
     S, c = jax.lax.scan(propagate, start, (A, B, E, tau_bar))[1]
     S, c = jnp.concatenate([start[0][None], S]), jnp.concatenate([start[1][None], c])  # (H + 1, 2, n), (H + 1, 2)
 
-    w_theta, w_dtheta, w_f, w_rate = (jnp.sqrt(w) for w in gains)
+    w_theta, w_dtheta, w_f, w_rate = (jnp.sqrt(w) for w in (gains.q_theta, gains.q_dtheta, gains.q_f, gains.r_dtau))
     s = sincos(x_bar[:-1, 0])[0]  # sin θ̄1_i, the force error's weight (module docstring)
     force_rows = jnp.sum(F_x[:, :, None] * S[:-1], axis=1) + jnp.sum(F_tau[:, :, None] * E, axis=1)
     force_offset = f_bar + jnp.sum(F_x * c[:-1], axis=1) - jnp.sum(F_tau * tau_bar, axis=1) - f_d
@@ -161,16 +181,22 @@ def condensed_qp(gains: RHMPCGains, plant, x: jax.Array, plan: jax.Array, tau_pr
 
 class Warm(NamedTuple):
     """BoxOSQP's iterate, kept from one interval to the next: primal u, its projection z onto the
-    box and the box's dual y, each (2 N_u,)."""
+    box and the box's dual y, each (2 N_u,); offset-free, also the disturbance estimate d̂ (2,) and
+    the state the last plan was made at (2,) (None otherwise: no leaves)."""
 
     u: jax.Array
     z: jax.Array
     y: jax.Array
+    d_hat: jax.Array | None = None
+    x_planned: jax.Array | None = None
 
 
-def cold_start(moves: int, dtype) -> Warm:
+def cold_start(moves: int, dtype, x0=None) -> Warm:
+    """No plan yet; offset-free (x0, the initial state, given): d̂ = 0 and the first plan's state x0."""
     zero = jnp.zeros((2 * moves,), dtype)
-    return Warm(zero, zero, zero)
+    if x0 is None:
+        return Warm(zero, zero, zero)
+    return Warm(zero, zero, zero, jnp.zeros((2,), dtype), jnp.stack(x0).astype(dtype))
 
 
 def shifted(warm: Warm) -> Warm:
@@ -179,7 +205,18 @@ def shifted(warm: Warm) -> Warm:
     def shift(v):
         return jnp.concatenate([v[2:], v[-2:]])
 
-    return Warm(shift(warm.u), shift(warm.z), shift(warm.y))
+    return Warm(shift(warm.u), shift(warm.z), shift(warm.y), warm.d_hat, warm.x_planned)
+
+
+def corrected_disturbance(gains: RHMPCGains, plant, x: jax.Array, warm: Warm, tau_prev: jax.Array, interval: float) -> jax.Array:
+    """d̂⁺ = d̂ + k_d·b·ν/(bᵀb) (module docstring): ν the velocity the interval ended at, x, less the
+    model's one-interval prediction from warm.x_planned under tau_prev + d̂; b = ∂θ̂̇1/∂τ there."""
+
+    def velocity(tau):
+        return _predict(plant, warm.x_planned, tau, interval)[1]
+
+    predicted, b = jax.value_and_grad(velocity)(tau_prev + warm.d_hat)
+    return warm.d_hat + gains.k_d * b * (x[1] - predicted) / jnp.sum(b * b)
 
 
 def plan_of(warm: Warm, torque_limit: jax.Array) -> jax.Array:
@@ -258,9 +295,15 @@ def solve_box_qp(P: jax.Array, p: jax.Array, start: Warm, iterations: int, solve
 
 
 def rhmpc_command(gains: RHMPCGains, plant, x: jax.Array, warm: Warm, tau_prev: jax.Array, theta1_d, dtheta1_d, f_d,
-                  torque_limit: jax.Array, settings: Settings) -> Warm:  # fmt: skip
+                  torque_limit: jax.Array, settings: Settings, first=False) -> Warm:  # fmt: skip
     """The new solution: `plan_of` it gives the moves (N_u, 2), whose first row is the torque held
-    over the coming interval. warm: the last interval's solution; other arguments as `condensed_qp`."""
+    over the coming interval. warm: the last interval's solution (with d̂ and the state it planned
+    at where offset-free: d̂ is corrected first, unless `first`, the rollout's first plan, when no
+    interval has ended); other arguments as `condensed_qp`."""
     start = shifted(warm)
-    P, p = condensed_qp(gains, plant, x, plan_of(warm, torque_limit), tau_prev, theta1_d, dtheta1_d, f_d, torque_limit, settings)
-    return solve_box_qp(P, p, start, settings.iterations, settings.solver)
+    d_hat = None
+    if warm.d_hat is not None:
+        d_hat = jnp.where(first, warm.d_hat, corrected_disturbance(gains, plant, x, warm, tau_prev, settings.interval))
+    P, p = condensed_qp(gains, plant, x, plan_of(warm, torque_limit), tau_prev, theta1_d, dtheta1_d, f_d, torque_limit, settings, d_hat)
+    solution = solve_box_qp(P, p, start, settings.iterations, settings.solver)
+    return solution if d_hat is None else solution._replace(d_hat=d_hat, x_planned=x)
