@@ -64,7 +64,8 @@ def test_the_choice_is_checked_and_replayed_from_a_gains_file(tmp_path):
     assert config.force_reference == "direct"
 
 
-def test_the_force_losss_gradient_through_the_matched_reference_matches_differences():
+def test_the_force_losss_gradient_in_k_f_and_k_i_under_the_matched_reference_matches_differences():
+    """K_f multiplies f̄_d − f_m and K_i integrates it: both derivatives pass through the matched term."""
     config, params = legjax.configure("smc", T=1.0, disturbance="none", force_sensor="lowpass", force_bandwidth=OMEGA_F,
                                       force_law="integral", force_reference="matched", gains=GAINS)  # fmt: skip
     key = jax.random.PRNGKey(0)

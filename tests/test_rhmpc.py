@@ -243,7 +243,29 @@ def test_offset_free_rhmpc_leaves_no_steady_error_under_a_constant_load():
     np.testing.assert_allclose(free[before], plain[before], atol=1e-6)
 
 
-def test_offset_free_is_refused_where_it_does_not_apply():
+def test_the_first_plan_has_no_estimate_and_a_full_correction_matches_the_prediction():
+    """At k = 0 no interval has ended: the offset-free loop's first plan is the plain one's (the
+    same torque over the first interval). And the correction: a leg driven over one interval by
+    τ + d, d a constant load the model does not know, ends at a velocity that the model, corrected
+    with k_d = 1 from d̂ = 0, predicts again (to the second order of the RK4 step in d)."""
+    plain_config = legjax.Config("rhmpc", T=0.05, disturbance="none")
+    free_config = legjax.Config("rhmpc", T=0.05, disturbance="none", mpc_offset_free=True)
+    params = legjax.default_params(plain_config)
+    first = [np.asarray(legjax.rollout(c, params, jax.random.PRNGKey(0)).tau_applied)[:10] for c in (plain_config, free_config)]
+    np.testing.assert_array_equal(first[0], first[1])
+    interval = plain_config.mpc_settings.interval
+    x0, tau, d = jnp.asarray([1.2, 0.3]), jnp.asarray([40.0, -10.0]), jnp.asarray([15.0, -20.0])
+    measured = rhmpc._predict(params.nominal, x0, tau + d, interval)
+    warm = rhmpc.cold_start(3, jnp.float64, (x0[0], x0[1]))
+    full = rhmpc.corrected_disturbance(params.gains._replace(k_d=jnp.asarray(1.0)), params.nominal, measured, warm, tau, interval)
+    before = abs(float(measured[1] - rhmpc._predict(params.nominal, x0, tau, interval)[1]))
+    after = abs(float(measured[1] - rhmpc._predict(params.nominal, x0, tau + full, interval)[1]))
+    assert before > 0.1 and after < 0.005 * before  # 0.31 → 4.9e-4 rad/s measured: what is left is second order in d
+    half = rhmpc.corrected_disturbance(params.gains._replace(k_d=jnp.asarray(0.5)), params.nominal, measured, warm, tau, interval)
+    np.testing.assert_allclose(np.asarray(half), 0.5 * np.asarray(full), rtol=1e-12)  # k_d scales the correction
+
+
+def test_offset_free_is_refused_for_other_schemes_and_k_d_outside_its_range():
     with pytest.raises(InputError, match="mpc_offset_free=True applies only to scheme 'rhmpc'"):
         legjax.Config("smc", mpc_offset_free=True)
     gains = {**legjax.gains_to_dict(legjax.table2_gains("rhmpc")), "k_d": 0.0}

@@ -171,7 +171,7 @@ def add_scenario_arguments(parser, defaults: str = "") -> None:
                         help="sp: the filtered Smith predictor, its time constant the gain Tf (default off)")
     parser.add_argument("--force-law", default=None, choices=FORCE_LAWS,
                         help="SMC force law: proportional (Eq. 19, the default) or integral (adds K_i of the gains)")
-    add_force_reference_argument(parser, "direct")
+    add_force_reference_argument(parser, "the gains file's, else direct")
 
 
 def add_force_reference_argument(parser, default_text: str) -> None:

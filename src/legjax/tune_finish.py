@@ -46,10 +46,11 @@ def scenario_evaluation(tuner, tuned, out: Path, say) -> dict:
 def figure_baseline(options, baseline: str = "Table 2"):
     """(Config, Params, label) of before_after.png's "before" outside the scenario families: the
     paper's Table 2 in the paper's structure (its LESO order, k_pv = 0) under the run's conditions,
-    what the tuning improves on even where the search started elsewhere. Under a sampled force
-    sensor Table 2's K_f = 140 is unstable by construction, so K_f is then the one the search
-    starts from, 90 % of the sampled loop's limit (`Tuner._bound_sampled_force_loop`), and the
-    label says so."""
+    what the tuning improves on even where the search started elsewhere (the paper's force
+    reference, 'direct'). Under a sampled force sensor Table 2's K_f = 140 is unstable by
+    construction, so K_f is then the default bound the tuner moves a start to, 90 % of the sampled
+    loop's limit (`Tuner._bound_sampled_force_loop`; a --bound of the user's is not followed here),
+    and the label says so."""
     import dataclasses
 
     import jax.numpy as jnp
@@ -57,10 +58,10 @@ def figure_baseline(options, baseline: str = "Table 2"):
     from legjax.config import default_params
     from legjax.force_loop import sampled_kf_limit
 
-    config, params = dataclasses.replace(options, order=None, delay_mismatch=0.0).setup(options.T)
+    config, params = dataclasses.replace(options, order=None, delay_mismatch=0.0, force_reference="direct").setup(options.T)
     gains, label = default_params(config).gains, baseline
     limit = sampled_kf_limit(config, params)
-    if limit is not None and hasattr(gains, "Kf") and float(gains.Kf) >= limit:
+    if limit is not None and hasattr(gains, "Kf") and float(gains.Kf) > 0.9 * limit:
         gains = gains._replace(Kf=jnp.asarray(0.9 * limit, dtype=gains.Kf.dtype))
         label = f"{baseline}, K_f = {0.9 * limit:.3g}"
     return config, params._replace(gains=gains), label
