@@ -121,18 +121,24 @@ class History:
 
 def simulate(scheme, d_seq, dt=1e-3, gains=None, saturate=False, limit=200.0, delay=0.0, sensor=False,
              predictor="oracle", leso="zoh", order=None, p_true=P, control_delay=0.0, force_sensor="ideal",
-             force_bandwidth=200.0, force_reference="direct"):  # fmt: skip
+             force_bandwidth=200.0, force_reference="direct", force_law="proportional", s_min=0.05):  # fmt: skip
     """Closed loop on t_k = k·dt for len(d_seq) samples; returns a dict of arrays.
 
     force_sensor 'delay' or 'lowpass': the controller feeds back f_m, the sensor's output, which
     starts at f_d(0) and after each step becomes a·f_m + (1 − a)·f of that step's force, a = 0 for
     'delay' and exp(−ω_f·dt) for 'lowpass'; the command is then explicit and the force it causes
     is the leg's (no algebraic loop). force_reference 'matched': the feedback K_f (f̄_d − f_m) compares
-    f_m with f̄_d, f_d put through the same recursion (from f_d(0)); the feedforward stays f_d."""
+    f_m with f̄_d, f_d put through the same recursion (from f_d(0)); the feedforward stays f_d.
+    force_law 'integral' (smc with a sampled sensor only): f† = f_d + w·[K_f (f_c − f_m) + K_i ξ],
+    ξ⁺ = ξ + dt·w·(f_c − f_m), ξ(0) = 0, f_c the compared reference (f_d or f̄_d) and w the
+    smoothstep of |sin θ1| over [s_min/2, 3 s_min/2]."""
     n = len(d_seq)
     x = np.array([1.5, 0.0])
     f_m = 50.0  # f_d(0)
     f_bar = 50.0  # the sensor's model of f_d, from the same f_d(0)
+    xi = 0.0  # the integral force law's ∫ w·(f_c − f_m) dt
+    if force_law == "integral" and (scheme != "smc" or force_sensor == "ideal"):
+        raise NotImplementedError("the reference's integral force law is smc's under a sampled force sensor")
     a_f = 0.0 if force_sensor == "delay" else math.exp(-force_bandwidth * dt)
     c = np.array([5.0, 1.0, 3.0, 5.0])
     out = {key: [] for key in ("theta1", "dtheta1", "f", "tau", "tau_applied", "measurement")}
@@ -197,7 +203,15 @@ def simulate(scheme, d_seq, dt=1e-3, gains=None, saturate=False, limit=200.0, de
         if force_sensor == "ideal":
             f, tau, tau_app = solve_loop(x, d, tau_a, tau_b, limit, saturate, closed, p_true)
         else:
-            if force_reference == "matched" and scheme != "mpc":  # τ_a = τ0 + J (f_d + K_f f̄_d) instead of τ0 + J (1 + K_f) f_d
+            compared = f_bar if force_reference == "matched" else f_d
+            if force_law == "integral":  # τ = τ0 + J (f_d + w (K_f f_c + K_i ξ)) − w K_f J f_m
+                J = leg_matrices(x[0], x[1])[5]
+                s = min(max((abs(J[1]) / LINK - 0.5 * s_min) / s_min, 0.0), 1.0)
+                w = s * s * (3.0 - 2.0 * s)
+                tau_a = tau0 + J * (f_d + w * (gains["Kf"] * compared + gains["Ki"] * xi))
+                tau_b = -w * gains["Kf"] * J
+                xi = xi + dt * w * (compared - f_m)
+            elif force_reference == "matched" and scheme != "mpc":  # τ_a = τ0 + J (f_d + K_f f̄_d) instead of τ0 + J (1 + K_f) f_d
                 tau_a = tau_a + gains["Kf"] * leg_matrices(x[0], x[1])[5] * (f_bar - f_d)
             tau = tau_a + tau_b * f_m
             tau_app = np.clip(tau, -limit, limit) if saturate else tau
