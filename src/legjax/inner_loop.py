@@ -32,14 +32,14 @@ def has_force_integral(config: Config) -> bool:
 
 
 def inner_loop(config: Config, params: Params, plant, x, ref, u, d, f_measured=(), mpc=(), *, x_measured=None,
-                force_noise=None, force_integral=(), f_ref_sensed=()):  # fmt: skip
+                force_noise=None, force_integral=(), f_compared=None):  # fmt: skip
     """SMC or MPC torque on the leg `plant` at state x, and the exactly solved force loop (or, with
     a sampled force sensor, the force the command causes). rhmpc applies the torque it holds.
 
     x_measured: the state the controller sees (default x); force_noise: the force sensor's noise
     added to the force fed back; force_integral: (ξ,) of the SMC's integral force law, or ();
-    f_ref_sensed: (f̄_d,), the force reference the SMC's feedback compares f_m with
-    (Config.force_reference 'matched'), or () for f_d itself.
+    f_compared: f̄_d, the force reference the SMC's feedback compares f_m with
+    (Config.force_reference 'matched'), or None for f_d itself.
     Returns (force-loop solution, force fed back, the controller's model terms).
     """
     x_measured = x if x_measured is None else x_measured
@@ -53,7 +53,7 @@ def inner_loop(config: Config, params: Params, plant, x, ref, u, d, f_measured=(
         gains = params.gains if config.scheme == "smc" else params.gains.smc
         xi, w = (force_integral[0], force_weight(config, params, terms)) if force_integral else (None, None)
         tau_a, tau_b = smc_torque(gains, terms, *inner_reference(config, params, ref, u), ref.f, xi, w,
-                                  f_compared=f_ref_sensed[0] if f_ref_sensed else None)  # fmt: skip
+                                  f_compared=f_compared)  # fmt: skip
     if f_measured:
         fed_back = f_measured[0] if force_noise is None else f_measured[0] + force_noise
         loop = sampled_force_loop(reduced_terms(plant, x), x[1], tau_a, tau_b, d, params.torque_limit, config.saturation, fed_back)

@@ -144,12 +144,13 @@ def _step(config: Config, params: Params, pre: Precomputed, state: LoopState, in
     if config.scheme == "rhmpc":
         nxt["mpc"] = _rhmpc_plan(config, params, state._replace(x=x_measured), k)
     force_noise = None if noise is None else params.noise.force * noise[3]
+    f_compared = state.f_ref_sensed[0] if state.f_ref_sensed else None  # the matched reference f̄_d, or f_d itself (None)
     loop, fed_back, terms = inner_loop(config, params, params.plant, x, ref, u, d, state.f_measured, nxt.get("mpc", ()),
                                         x_measured=x_measured, force_noise=force_noise, force_integral=state.force_integral,
-                                        f_ref_sensed=state.f_ref_sensed)  # fmt: skip
-    f_compared = state.f_ref_sensed[0] if state.f_ref_sensed else ref.f  # what the force feedback compares f_m with
+                                        f_compared=f_compared)  # fmt: skip
     if state.force_integral:
-        nxt["force_integral"] = (force_integral_update(config, params, terms, state.force_integral[0], f_compared, fed_back),)
+        compared = ref.f if f_compared is None else f_compared
+        nxt["force_integral"] = (force_integral_update(config, params, terms, state.force_integral[0], compared, fed_back),)
     if state.f_measured:  # the sensor samples this step's force; the controller sees it next step
         a = jnp.exp(-params.force_bandwidth * dt) if config.force_sensor == "lowpass" else 0.0
         nxt["f_measured"] = (a * state.f_measured[0] + (1.0 - a) * loop.f,)
