@@ -61,19 +61,117 @@ if Path(legjax.__file__).resolve().parent != _here:
     raise RuntimeError(f"legjax is imported from {legjax.__file__}, not from {_here}: run `pip install -e .` in this checkout")
 
 
+# The suite's compilation cache (JAX's persistent cache, shared by the xdist workers and the
+# commands the tests start): <user cache>/legjax/test-xla-jax<version>, kept between runs so that a
+# later run on the same machine loads what an earlier one compiled. JAX keys each entry by the
+# program, jaxlib's version, the backend and XLA_FLAGS, so a changed program is compiled afresh. It
+# is apart from the commands' own cache (~/.cache/legjax/xla-jax<version>); LEGJAX_TEST_CACHE_DIR=DIR
+# moves it, LEGJAX_TEST_CACHE_DIR=off gives the run a temporary one (what a first run on a fresh
+# machine pays; docs/performance.md, "The suite's compilation cache").
+TEST_CACHE_ENV = "LEGJAX_TEST_CACHE_DIR"
+# Bounded by this module, not by JAX's LRU option, whose every write lists and reads the whole
+# directory: past PRUNE_ABOVE bytes the oldest entries go until PRUNE_TO is left.
+PRUNE_ABOVE, PRUNE_TO = 2 * 2**30, 2**30
+_CHECKED = ".legjax-checked"  # its mtime: when the entries were last checked whole
+
+
+def _suite_cache() -> tuple[str, bool]:
+    """(directory, whether it is this run's own temporary one)."""
+    chosen = os.environ.get(TEST_CACHE_ENV, "")
+    if chosen == "off":
+        return tempfile.mkdtemp(prefix="legjax-test-jax-cache-"), True
+    if chosen:
+        return chosen, False
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "legjax", f"test-xla-jax{jax.__version__}"), False
+
+
+def tidy_cache(directory: str) -> tuple[int, int]:
+    """Remove the kept cache's entries that an interrupted write left cut short (a process killed
+    while JAX wrote one, which JAX would otherwise warn about and never replace), checking those
+    written since the last check; then the oldest entries past PRUNE_ABOVE bytes. Returns (entries
+    removed as cut short, entries removed as oldest)."""
+    root = Path(directory)
+    marker = root / _CHECKED
+    since = marker.stat().st_mtime if marker.exists() else 0.0
+    marker.touch()  # before the check: an entry written while it runs is checked next time
+    try:
+        from jax._src.compilation_cache import decompress_executable  # JAX's own reader of an entry
+    except ImportError:  # another JAX: nothing to check with
+        decompress_executable = None
+    entries, cut = [], 0
+    for path in root.glob("*-cache"):
+        try:
+            stat = path.stat()
+            if decompress_executable is not None and stat.st_mtime >= since:
+                decompress_executable(path.read_bytes())
+        except OSError:
+            continue  # gone meanwhile
+        except Exception:  # noqa: BLE001 - whatever the decompressor raises on a cut-short stream
+            path.unlink(missing_ok=True)
+            cut += 1
+            continue
+        entries.append((stat.st_mtime, stat.st_size, path))
+    total, pruned = sum(size for _, size, _ in entries), 0
+    if total > PRUNE_ABOVE:
+        for _, size, path in sorted(entries, key=lambda e: e[0]):
+            if total <= PRUNE_TO:
+                break
+            path.unlink(missing_ok=True)
+            total -= size
+            pruned += 1
+    return cut, pruned
+
+
 def pytest_configure(config):
     """One JAX compilation cache for the whole run: the test processes (pytest-xdist workers, which
     inherit it) and the commands the tests start reuse what another one compiled."""
     if hasattr(config, "workerinput") or "JAX_COMPILATION_CACHE_DIR" in os.environ:
         return
-    config._legjax_cache = tempfile.mkdtemp(prefix="legjax-test-jax-cache-")
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = config._legjax_cache
+    cache, temporary = _suite_cache()
+    try:
+        os.makedirs(cache, exist_ok=True)
+        if not temporary:
+            tidy_cache(cache)
+    except OSError:  # an unwritable cache directory: this run's own, as with 'off'
+        cache, temporary = tempfile.mkdtemp(prefix="legjax-test-jax-cache-"), True
+    if temporary:
+        config._legjax_cache = cache
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = cache
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
-    jax.config.update("jax_compilation_cache_dir", config._legjax_cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
 
 def pytest_unconfigure(config):
     cache = getattr(config, "_legjax_cache", None)
     if cache is not None:
         shutil.rmtree(cache, ignore_errors=True)
+
+
+# LEGJAX_TEST_PROFILE=DIR: each test process writes DIR/<worker>.json, every program JAX compiled
+# in each test (legjax.profiling.RunProfile, one phase per test id), to find where the suite's
+# compile time goes (docs/performance.md, "The suite"). Off by default; it changes nothing that runs.
+_PROFILE_DIR = os.environ.get("LEGJAX_TEST_PROFILE")
+if _PROFILE_DIR:
+    import json
+
+    import pytest
+
+    from legjax.profiling import RunProfile
+
+    _profile = RunProfile()
+
+    def pytest_sessionstart(session):
+        _profile.__enter__()
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        with _profile.phase(item.nodeid):
+            yield
+
+    def pytest_sessionfinish(session, exitstatus):
+        _profile.__exit__(None, None, None)
+        worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+        Path(_PROFILE_DIR).mkdir(parents=True, exist_ok=True)
+        (Path(_PROFILE_DIR) / f"{worker}.json").write_text(json.dumps(_profile.to_json()))

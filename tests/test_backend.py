@@ -89,7 +89,8 @@ def test_every_command_compiles_its_rollout_loop_as_one_function(tmp_path, name)
     # The suite's LLVM level (conftest) beside the user's dump: the hoisting is an HLO pass, unaffected.
     flags = f"--xla_dump_to={dump} --xla_dump_hlo_as_text --xla_backend_optimization_level=0"
     env = {**os.environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu"}
-    argv = COMMANDS[name] + (["--out", str(tmp_path / "out")] if name != "simulate" else [])
+    # --no-cache: compiled here, not loaded from the suite's cache (whose keys leave out the dump flags), so XLA dumps it.
+    argv = COMMANDS[name] + ["--no-cache"] + (["--out", str(tmp_path / "out")] if name != "simulate" else [])
     proc = subprocess.run([sys.executable, "-m", *argv], env=env, capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     programs = [p.read_text() for p in dump.glob("*cpu_after_optimizations.txt")]

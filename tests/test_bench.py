@@ -37,6 +37,8 @@ def test_quick_bench_produces_every_figure(tmp_path):
         assert f["solve_ivp_max_abs_dtheta1"] < 1e-6  # RK45, one step per dt: not the same integrator
     assert len(report["targets"]) == 9 and all("met" in t for t in report["targets"])
     assert report["machine"]["cores"] >= 1 and report["dtype"] == "float64"
+    # Compile figures are compiles: no persistent cache, though the suite's environment names one.
+    assert ENV.get("JAX_COMPILATION_CACHE_DIR") and report["compilation_cache"] is False
     # The table printed on stdout has a row per figure and a row per target.
     rows = [line for line in proc.stdout.splitlines() if line.startswith("| ")]
     assert len(rows) == 1 + len(report["table"]) + 1 + len(report["targets"])

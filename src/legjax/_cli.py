@@ -23,7 +23,8 @@ class ArgumentParser(argparse.ArgumentParser):
 
 def start_jax(host_devices: int | None = None, cache: bool = True) -> None:
     """legjax's XLA settings (legjax.backend) and float64, before anything touches JAX's backend;
-    and the persistent compilation cache (`legjax.backend.cache_directory`) unless `cache` is False.
+    and the persistent compilation cache (`legjax.backend.cache_directory`), or, with `cache` False,
+    no persistent cache at all: every program compiled afresh.
 
     host_devices: split the CPU into that many XLA devices (sharded batches), unless XLA_FLAGS
     already chooses. A `main` called from a program whose JAX backend is already running keeps
@@ -38,6 +39,8 @@ def start_jax(host_devices: int | None = None, cache: bool = True) -> None:
     jax.config.update("jax_enable_x64", True)
     if cache:
         enable_compilation_cache()
+    else:  # off even where the environment names JAX's own cache (JAX_COMPILATION_CACHE_DIR), which JAX reads itself
+        jax.config.update("jax_enable_compilation_cache", False)
 
 
 def add_cache_argument(parser) -> None:

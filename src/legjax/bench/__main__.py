@@ -30,7 +30,11 @@ def main(argv: list[str] | None = None) -> int:
             check_output_path(args.json, (".json",), "--json")
     except (UsageError, InputError) as err:
         return fail(PROG, str(err))
-    start_jax(host_devices=cpu_count())  # float64: the table's first line says so, no notice on stderr
+    # float64 (the table's first line says so, no notice on stderr); no persistent compilation
+    # cache, so that every compile figure is a compile, not a load of an earlier run's program.
+    start_jax(host_devices=cpu_count(), cache=False)
+    import jax
+
     from legjax.bench import report, suite
 
     setup = suite.QUICK if args.quick else suite.FULL
@@ -53,6 +57,7 @@ def main(argv: list[str] | None = None) -> int:
         write_json(args.json, {
             "command": " ".join([PROG] + (argv if argv is not None else sys.argv[1:])),
             "machine": suite.machine(), "versions": suite.versions(), "dtype": "float64",
+            "compilation_cache": bool(jax.config.jax_enable_compilation_cache),
             "setup": setup._asdict(), "figures": figures, "table": rows, "targets": targets,
             "elapsed_s": time.perf_counter() - started,
         })  # fmt: skip
