@@ -3,9 +3,11 @@ and legjax's XLA settings, as the command-line tools run with them (set before J
 and inherited by the commands the tests start)."""
 
 import os
+import re
 import shutil
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 # NumPy's OpenBLAS on one thread, set before NumPy loads (here, in the xdist workers and in the
@@ -72,7 +74,8 @@ TEST_CACHE_ENV = "LEGJAX_TEST_CACHE_DIR"
 # Bounded by this module, not by JAX's LRU option, whose every write lists and reads the whole
 # directory: past PRUNE_ABOVE bytes the oldest entries go until PRUNE_TO is left.
 PRUNE_ABOVE, PRUNE_TO = 2 * 2**30, 2**30
-_CHECKED = ".legjax-checked"  # its mtime: when the entries were last checked whole
+_CHECKED = ".legjax-checked"  # its mtime: the entries written before it were last checked whole
+_ENTRY = re.compile(r".+-[0-9a-f]{64}-cache")  # JAX's name for an entry: <program>-<sha256 of its key>-cache
 
 
 def _suite_cache() -> tuple[str, bool]:
@@ -81,7 +84,7 @@ def _suite_cache() -> tuple[str, bool]:
     if chosen == "off":
         return tempfile.mkdtemp(prefix="legjax-test-jax-cache-"), True
     if chosen:
-        return chosen, False
+        return os.path.abspath(chosen), False  # the commands the tests start may run elsewhere
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return os.path.join(base, "legjax", f"test-xla-jax{jax.__version__}"), False
 
@@ -89,18 +92,22 @@ def _suite_cache() -> tuple[str, bool]:
 def tidy_cache(directory: str) -> tuple[int, int]:
     """Remove the kept cache's entries that an interrupted write left cut short (a process killed
     while JAX wrote one, which JAX would otherwise warn about and never replace), checking those
-    written since the last check; then the oldest entries past PRUNE_ABOVE bytes. Returns (entries
-    removed as cut short, entries removed as oldest)."""
+    written since the last whole check; then, past PRUNE_ABOVE bytes, the entries used longest ago
+    (by access time, which Linux's relatime refreshes at least daily; JAX leaves the mtime of an
+    entry it loads alone). Only files named as JAX names its entries are touched. Returns (entries
+    removed as cut short, entries removed as old)."""
     root = Path(directory)
     marker = root / _CHECKED
     since = marker.stat().st_mtime if marker.exists() else 0.0
-    marker.touch()  # before the check: an entry written while it runs is checked next time
+    started = time.time()
     try:
         from jax._src.compilation_cache import decompress_executable  # JAX's own reader of an entry
     except ImportError:  # another JAX: nothing to check with
         decompress_executable = None
     entries, cut = [], 0
     for path in root.glob("*-cache"):
+        if not _ENTRY.fullmatch(path.name):
+            continue
         try:
             stat = path.stat()
             if decompress_executable is not None and stat.st_mtime >= since:
@@ -111,7 +118,10 @@ def tidy_cache(directory: str) -> tuple[int, int]:
             path.unlink(missing_ok=True)
             cut += 1
             continue
-        entries.append((stat.st_mtime, stat.st_size, path))
+        entries.append((stat.st_atime, stat.st_size, path))
+    if decompress_executable is not None:  # every entry written before `started` is now known whole
+        marker.touch()
+        os.utime(marker, (started, started))
     total, pruned = sum(size for _, size, _ in entries), 0
     if total > PRUNE_ABOVE:
         for _, size, path in sorted(entries, key=lambda e: e[0]):

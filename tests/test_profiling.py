@@ -81,8 +81,12 @@ def test_commands_fill_the_cache_unless_told_not_to(tmp_path):
     env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
     subprocess.run([sys.executable, "-c", _COMPILE, "off"], env=env, check=True)
     assert files() == []
-    # Off is off, also where the environment names JAX's own cache, which JAX reads by itself.
-    subprocess.run([sys.executable, "-c", _COMPILE, "off"], env={**env, "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "cache")}, check=True)
-    assert files() == []
+    # Off is off, also where the environment names JAX's own cache, which JAX reads by itself:
+    # with --no-cache (start_jax(cache=False)) and with LEGJAX_NO_CACHE or LEGJAX_CACHE_DIR=off.
+    jax_own = {**env, "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "cache")}
+    jax_own.pop("LEGJAX_CACHE_DIR")
+    for told in ({}, {"LEGJAX_NO_CACHE": "1"}, {"LEGJAX_CACHE_DIR": "off"}):
+        subprocess.run([sys.executable, "-c", _COMPILE, "cache" if told else "off"], env={**jax_own, **told}, check=True)
+        assert files() == [], told
     subprocess.run([sys.executable, "-c", _COMPILE + "\nassert jax.config.jax_compilation_cache_dir", "cache"], env=env, check=True)
     assert files(), "the first compilation wrote nothing to the cache"

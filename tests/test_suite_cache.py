@@ -18,8 +18,10 @@ def test_a_cut_short_entry_is_removed_and_whole_ones_kept(tmp_path):
     whole = _entry(tmp_path, "whole", b"x" * 4000, 1000.0)
     cut = _entry(tmp_path, "cut", os.urandom(4000), 1000.0)
     cut.write_bytes(cut.read_bytes()[:-100])  # a write stopped before its end
+    other = tmp_path / "notes-cache"  # not named as JAX names an entry: not the tidying's to remove
+    other.write_bytes(b"not an entry")
     assert conftest.tidy_cache(str(tmp_path)) == (1, 0)
-    assert whole.exists() and not cut.exists()
+    assert whole.exists() and not cut.exists() and other.exists()
     assert decompress_executable(whole.read_bytes()) == b"x" * 4000
 
 

@@ -31,16 +31,16 @@ def start_jax(host_devices: int | None = None, cache: bool = True) -> None:
     that backend's settings. Says nothing: `announce_float64` tells the user once every input
     check has passed.
     """
-    from legjax.backend import configure_xla, enable_compilation_cache
+    from legjax.backend import configure_xla, disable_compilation_cache, enable_compilation_cache
 
     configure_xla(host_devices=host_devices, late="keep")
     import jax
 
     jax.config.update("jax_enable_x64", True)
     if cache:
-        enable_compilation_cache()
-    else:  # off even where the environment names JAX's own cache (JAX_COMPILATION_CACHE_DIR), which JAX reads itself
-        jax.config.update("jax_enable_compilation_cache", False)
+        enable_compilation_cache()  # off where $LEGJAX_NO_CACHE or $LEGJAX_CACHE_DIR=off say so
+    else:
+        disable_compilation_cache()
 
 
 def add_cache_argument(parser) -> None:

@@ -218,13 +218,23 @@ def enable_compilation_cache(directory: str | None = None) -> str | None:
     import jax
 
     directory = directory or cache_directory()
-    if directory is None:
-        return None
-    try:
-        os.makedirs(directory, exist_ok=True)
-    except OSError:  # an unwritable cache is no reason to stop: compile as without one
+    if directory is not None:
+        try:
+            os.makedirs(directory, exist_ok=True)
+        except OSError:  # an unwritable cache is no reason to stop: compile as without one
+            directory = None
+    if directory is None:  # off, also where the environment names JAX's own cache (JAX_COMPILATION_CACHE_DIR)
+        disable_compilation_cache()
         return None
     jax.config.update("jax_compilation_cache_dir", directory)
     if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:  # the user's own JAX setting wins
         jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_S)
     return directory
+
+
+def disable_compilation_cache() -> None:
+    """No persistent compilation cache in this process: every program compiled afresh, whatever
+    JAX_COMPILATION_CACHE_DIR says (JAX reads that variable by itself)."""
+    import jax
+
+    jax.config.update("jax_enable_compilation_cache", False)
