@@ -71,22 +71,16 @@ def _runs(scheme, seeds, timed=True, **options):
     import jax
 
     import legjax
+    from legjax.bench.suite import compile_time
+    from legjax.profiling import median_time
 
     runs = [legjax.run(scheme, seed=s, t_settle=SETTLE, **options) for s in seeds]
     if not timed:
         return runs, None, None
     config, params = legjax.configure(scheme, **options)
     key = jax.random.PRNGKey(seeds[0])
-    program = jax.jit(lambda p, k: legjax.rollout(config, p, k))
-    t0 = time.perf_counter()
-    compiled = program.lower(params, key).compile()
-    compile_s = time.perf_counter() - t0
-    warm = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        jax.block_until_ready(compiled(params, key))
-        warm.append(time.perf_counter() - t0)
-    return runs, compile_s, statistics.median(warm)
+    compiled, compile_s = compile_time(jax.jit(lambda p, k: legjax.rollout(config, p, k)), params, key)
+    return runs, compile_s, median_time(lambda: compiled(params, key), 5)
 
 
 def _row(label, scheme, seeds, timed=True, **options) -> dict:

@@ -72,7 +72,7 @@ if Path(legjax.__file__).resolve().parent != _here:
 # machine pays; docs/performance.md, "The suite's compilation cache").
 TEST_CACHE_ENV = "LEGJAX_TEST_CACHE_DIR"
 # Bounded by this module, not by JAX's LRU option, whose every write lists and reads the whole
-# directory: past PRUNE_ABOVE bytes the oldest entries go until PRUNE_TO is left.
+# directory: past PRUNE_ABOVE bytes the entries used longest ago go until PRUNE_TO is left.
 PRUNE_ABOVE, PRUNE_TO = 2 * 2**30, 2**30
 _CHECKED = ".legjax-checked"  # its mtime: the entries written before it were last checked whole
 _ENTRY = re.compile(r".+-[0-9a-f]{64}-cache")  # JAX's name for an entry: <program>-<sha256 of its key>-cache
@@ -85,8 +85,9 @@ def _suite_cache() -> tuple[str, bool]:
         return tempfile.mkdtemp(prefix="legjax-test-jax-cache-"), True
     if chosen:
         return os.path.abspath(chosen), False  # the commands the tests start may run elsewhere
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return os.path.join(base, "legjax", f"test-xla-jax{jax.__version__}"), False
+    from legjax.backend import versioned_cache_directory
+
+    return versioned_cache_directory("test-xla"), False
 
 
 def tidy_cache(directory: str) -> tuple[int, int]:

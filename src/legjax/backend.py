@@ -205,10 +205,16 @@ def cache_directory() -> str | None:
         return None if chosen == "off" else chosen
     if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         return os.environ["JAX_COMPILATION_CACHE_DIR"]
+    return versioned_cache_directory("xla")
+
+
+def versioned_cache_directory(kind: str) -> str:
+    """<user cache>/legjax/<kind>-jax<version> (<user cache>: $XDG_CACHE_HOME or ~/.cache): the
+    commands' compilation cache ('xla') and the test suite's ('test-xla', tests/conftest.py)."""
     import jax
 
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return os.path.join(base, "legjax", f"xla-jax{jax.__version__}")
+    return os.path.join(base, "legjax", f"{kind}-jax{jax.__version__}")
 
 
 def enable_compilation_cache(directory: str | None = None) -> str | None:

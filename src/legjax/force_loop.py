@@ -124,6 +124,11 @@ def sampled_force_loop(
     return ForceLoopSolution(f, tau, applied)
 
 
+# The share of sampled_kf_limit a K_f is held to where it is chosen rather than given: the tuner's
+# upper bound, and Table 2's K_f in the figure's and the evaluation's baselines.
+KF_MARGIN = 0.9
+
+
 def sampled_kf_limit(config, params) -> float | None:
     """(1 + a)/(1 − a), the proportional force loop's stability limit on K_f under a sampled force
     sensor, a = exp(−ω_f·dt) for 'lowpass' and 0 for 'delay' (docs/model.md, 'Force sensing'), or

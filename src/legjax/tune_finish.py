@@ -56,14 +56,14 @@ def figure_baseline(options, baseline: str = "Table 2"):
     import jax.numpy as jnp
 
     from legjax.config import default_params
-    from legjax.force_loop import sampled_kf_limit
+    from legjax.force_loop import KF_MARGIN, sampled_kf_limit
 
     config, params = dataclasses.replace(options, order=None, delay_mismatch=0.0, force_reference="direct").setup(options.T)
     gains, label = default_params(config).gains, baseline
     limit = sampled_kf_limit(config, params)
-    if limit is not None and hasattr(gains, "Kf") and float(gains.Kf) > 0.9 * limit:
-        gains = gains._replace(Kf=jnp.asarray(0.9 * limit, dtype=gains.Kf.dtype))
-        label = f"{baseline}, K_f = {0.9 * limit:.3g}"
+    if limit is not None and hasattr(gains, "Kf") and float(gains.Kf) > KF_MARGIN * limit:
+        gains = gains._replace(Kf=jnp.asarray(KF_MARGIN * limit, dtype=gains.Kf.dtype))
+        label = f"{baseline}, K_f = {KF_MARGIN * limit:.3g}"
     return config, params._replace(gains=gains), label
 
 

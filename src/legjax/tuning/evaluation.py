@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from legjax.force_loop import KF_MARGIN, sampled_kf_limit
 from legjax.tuning.objective import ScenarioBatch, batch_metrics_jit, chunked_batch_metrics
 
 SUMMARY_METRICS = ("ise_theta1", "ise_theta1_settled", "ise_f", "peak_tau_commanded", "saturated_fraction")
@@ -96,8 +97,8 @@ def variants(tuner, tuned_gains) -> dict:
     if config.scheme in ("ladrc4", "sp"):
         out["Table 2, ideal force sensing"] = _paper_structure(options, "ideal", None)
         if options.force_sensor == "lowpass":
-            a = math.exp(-float(params.force_bandwidth) * config.dt)
-            out["Table 2, K_f = 9.03, lowpass"] = _paper_structure(options, "lowpass", round(0.9 * (1 + a) / (1 - a), 2))
+            kf = round(KF_MARGIN * sampled_kf_limit(config, params), 2)
+            out["Table 2, K_f = 9.03, lowpass"] = _paper_structure(options, "lowpass", kf)
     return out
 
 

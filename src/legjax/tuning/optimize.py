@@ -29,7 +29,7 @@ import optax
 
 from legjax.checks import InputError
 from legjax.config import Config, Params
-from legjax.force_loop import sampled_kf_limit
+from legjax.force_loop import KF_MARGIN, sampled_kf_limit
 from legjax.tuning.batches import train_batch
 from legjax.tuning.objective import (
     Aggregate,
@@ -145,7 +145,7 @@ class Tuner:
                                  f"unstable for K_f ≥ {limit:.4g}; tune Kf as well")  # fmt: skip
             return
         user_bound = any(n == "Kf" for n, _, _ in self.options.bounds)
-        upper = kf.upper if user_bound else min(kf.upper, 0.9 * limit)
+        upper = kf.upper if user_bound else min(kf.upper, KF_MARGIN * limit)
         self.space = dataclasses.replace(self.space, tunables=tuple(dataclasses.replace(t, upper=upper) if t is kf else t for t in self.space.tunables))
         text = f"the {self.config.force_sensor} force sensor's loop is stable for K_f < {limit:.4g} ((1 + a)/(1 − a)); K_f is bounded by {upper:.4g}"
         moved = min(max(start, kf.lower), upper)
