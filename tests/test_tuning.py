@@ -83,12 +83,14 @@ def test_gradient_matches_central_differences(scheme, T, delay):
     keys = keys_of(options.train_seeds)
     norm = normalisers(config, params, keys)
     phi = space.encode(params.gains) + 0.05 * jnp.arange(len(space.labels), dtype=jnp.float64) / len(space.labels)
-    # Forward mode (the default) for every scheme; reverse mode as well where the step is richest
-    # (sp: LESO, sensor, delay lines, predictor, saturated force loop), compiled once only there.
+    # Forward mode for every scheme; reverse mode as well where the step is richest (sp: LESO,
+    # sensor, delay lines, predictor, saturated force loop), compiled once only there. Reverse mode
+    # is make_objective's default: the delay lines' history adjoint (tests/test_delay.py has both).
     modes = ("forward", "reverse") if scheme == "sp" else ("forward",)
     objectives = {mode: make_objective(config, params, space, keys, Weights(), norm, mode) for mode in modes}
     grads = {mode: np.asarray(objective(phi)[0]) for mode, objective in objectives.items()}
     if "reverse" in grads:
+        assert objectives["reverse"].gradient_config.delay_adjoint == "history"
         np.testing.assert_allclose(grads["reverse"], grads["forward"], rtol=1e-9, atol=1e-12)
 
     def loss(p):  # the loss value the objective reports beside its gradient (no derivative involved)
@@ -421,6 +423,9 @@ def test_the_inner_stage_tunes_smc_on_the_cascades_scenarios_and_loss():
     same = ("scenario", "knobs", "seed", "batch", "weights", "force_sensor", "force_law", "steps", "short_steps", "patience", "starts", "T")
     assert all(getattr(inner, name) == getattr(sp, name) for name in same)
     assert (inner.scheme, inner.saturation, inner.start, inner.inner_first, inner.adversary) == ("smc", True, None, False, False)
+    # The cascade differentiates in reverse mode (its delay lines' history adjoint), the SMC alone,
+    # which has no delay line, in forward mode.
+    assert (sp.mode, inner.mode) == ("reverse", "forward")
     assert inner.bounds == (("Kf", 0.5, 8.0),)  # the SMC's bounds only
     assert Tuner(inner).space.labels == ["Kp1", "Kp2", "Kf", "Delta", "Ki"]
     # --tune keeps its SMC part; without one, or with a start of the user's own, there is no first stage.

@@ -1,16 +1,15 @@
-"""The tuner's own sp gradient with the delay lines' two reverse-mode adjoints (Config.delay_adjoint).
+"""The tuner's own sp gradient with the delay lines' two reverse-mode adjoints (Objective.delay_adjoint).
 
     python tuning/delay_adjoint_cost.py [--gains experiments/tuning/sp_realistic/gains.json]
 
 For `python -m legjax.tune --scheme sp`'s own problem (TuneOptions.recommended: the realistic
 family, 8 scenarios, its 15 leaves) at the horizon of each stage, at the given gains (Table 2, the
-tuner's start, diverges on every training scenario, so its gradient is NaN): the loss, forward mode
-(the tuner's default), reverse mode through JAX's transpose of the delay lines and reverse mode with
-the 'history' adjoint (`legjax.delay`); each its time (median of 3 after compilation), XLA's
+tuner's start, diverges on every training scenario, so its gradient is NaN): the loss, forward mode,
+reverse mode through JAX's transpose of the delay lines and reverse mode with the 'history' adjoint
+(`legjax.delay`; the tuner's default for sp); each its time (median of 3 after compilation), XLA's
 temporary memory and compile time, and how far the history gradient is from forward mode's.
 """
 
-import dataclasses
 import sys
 
 from legjax._cli import start_jax
@@ -38,11 +37,10 @@ def main(argv: list[str]) -> int:
     for stage in sorted({tuner.stage(0), tuner.stage(options.steps - 1)}):
         T = tuner.horizon(stage)
         objective = tuner.objective(stage)
-        history = objective._replace(mode="reverse", config=dataclasses.replace(objective.config, delay_adjoint="history"))
         programs = {"loss": objective.programs(phi, (1, 1))[0],
                     "forward mode": objective._replace(mode="forward").programs(phi)[-1],
-                    "reverse mode, JAX's transpose": objective._replace(mode="reverse").programs(phi)[-1],
-                    "reverse mode, history adjoint": history.programs(phi)[-1]}  # fmt: skip
+                    "reverse mode, JAX's transpose": objective._replace(mode="reverse", delay_adjoint="transpose").programs(phi)[-1],
+                    "reverse mode, history adjoint": objective._replace(mode="reverse", delay_adjoint="history").programs(phi)[-1]}  # fmt: skip
         times, gradients = {}, {}
         for name, (fn, *args) in programs.items():
             compiled, seconds = compile_time(fn, *args)

@@ -49,7 +49,8 @@ def parser() -> ArgumentParser:
     p.add_argument("--clip", type=float, default=1.0, help="global gradient-norm clip (default 1)")
     p.add_argument("--patience", type=int, default=None, help="early stopping patience in full-horizon steps (default 8 for sp, else 15)")
     p.add_argument("--mode", default=None, choices=("reverse", "forward"),
-                   help="gradient mode (default forward: faster for the default gains, memory independent of T; reverse for rhmpc)")
+                   help="gradient mode (default reverse for sp, with the delay lines' history adjoint, and for rhmpc; "
+                        "forward otherwise, its memory independent of T)")
     p.add_argument("--weights", default=None, help="weights of ISE_θ1, ISE_f, the torque penalty and (optional 4th) the settled ISE_θ1 "
                    "(default 0.25,1,1,1 for sp, else 1,1,1)")
     add_scenario_arguments(p, defaults="tune's sp defaults: --scenario realistic --z0-mode bumpless --force-law integral; "

@@ -10,6 +10,8 @@ the starts included, so it is at least as bad as the worst sampled scenario; a s
 the rollout diverge ends that start's ascent with the diverged scenario as its result.
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -51,7 +53,9 @@ _gradient = precompilable(jax.jit(jax.jacfwd(_objective, argnums=7, has_aux=True
 
 
 def _arguments(config, fam: Family, knobs: Knobs, metric: str):
-    """The static arguments and the box (lo, span) of the adversary's programs."""
+    """The static arguments and the box (lo, span) of the adversary's programs. Its gradient is
+    forward mode, which runs the transpose delay line (`Config.delay_adjoint` is reverse mode's)."""
+    config = dataclasses.replace(config, delay_adjoint="transpose")
     lo, hi, sizes = _box(fam)
     dtype = np.asarray(knobs.theta1_0).dtype
     lo, hi = jnp.asarray(lo, dtype), jnp.asarray(hi, dtype)

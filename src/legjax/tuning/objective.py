@@ -12,6 +12,7 @@ the tuning space. The training rollouts are PRNG keys, a PlantBatch (mismatched 
 ScenarioBatch (MODEL.md §9 scenarios, `legjax.scenarios`).
 """
 
+import dataclasses
 import math
 from typing import NamedTuple
 
@@ -28,6 +29,7 @@ from legjax.tuning import ledger
 from legjax.tuning.space import TuningSpace
 
 GRADIENT_MODES = ("reverse", "forward")
+DELAY_ADJOINTS = ("history", "transpose")  # Config.delay_adjoint: how reverse mode differentiates the delay lines
 
 
 class Robust(NamedTuple):
@@ -267,9 +269,16 @@ def _population_evaluate(config: Config, space: TuningSpace, weights: Weights, a
 
 class Objective(NamedTuple):
     """φ ↦ (gradient, aux) of the tuning loss; one compiled program per (Config, space, weights,
-    aggregate, mode) and batch shape, shared by every tuner that asks for it (params, keys and
-    normalisers are traced arguments). `losses` and `gradients` do the same for a population of
-    points φ (P, n) in one vmapped call."""
+    aggregate, mode, delay adjoint) and batch shape, shared by every tuner that asks for it (params,
+    keys and normalisers are traced arguments). `losses` and `gradients` do the same for a
+    population of points φ (P, n) in one vmapped call.
+
+    delay_adjoint: how reverse mode differentiates the LADRC schemes' delay lines
+    (`Config.delay_adjoint`, `legjax.delay`): 'history' (the default), the read's cotangents in
+    reverse time, or 'transpose', JAX's own, which copies each line's cotangent buffer twice per
+    backward step (2.6× against 6.8× the loss for sp at T = 30 s, docs/performance.md). The two
+    agree to rounding. Forward mode always runs the transpose line (a custom VJP has no forward
+    mode); `config` keeps what it was given, and the losses without gradients run it."""
 
     config: Config
     space: TuningSpace
@@ -279,10 +288,18 @@ class Objective(NamedTuple):
     params: Params
     keys: jax.Array
     norm: Normalisers
+    delay_adjoint: str = "history"
+
+    @property
+    def gradient_config(self) -> Config:
+        """The Config the gradient programs run: `config` with reverse mode's delay adjoint, or
+        the transpose line in forward mode."""
+        adjoint = self.delay_adjoint if self.mode == "reverse" else "transpose"
+        return dataclasses.replace(self.config, delay_adjoint=adjoint)
 
     def __call__(self, phi):
         ledger.add("gradient", self.config.T, self.keys)
-        return _evaluate(self.config, self.space, self.weights, self.aggregate, self.mode, self.params, self.keys, self.norm, phi)
+        return _evaluate(self.gradient_config, self.space, self.weights, self.aggregate, self.mode, self.params, self.keys, self.norm, phi)
 
     def losses(self, phis):
         """aux (loss, ISEs, diverged) of each row of phis, without gradients."""
@@ -292,26 +309,30 @@ class Objective(NamedTuple):
     def gradients(self, phis):
         """(gradient, aux) of each row of phis."""
         ledger.add("gradient", self.config.T, self.keys, phis.shape[0])
-        return _population_evaluate(self.config, self.space, self.weights, self.aggregate, self.mode, self.params, self.keys, self.norm, phis)
+        return _population_evaluate(self.gradient_config, self.space, self.weights, self.aggregate, self.mode, self.params, self.keys, self.norm, phis)
 
     def programs(self, phi, population: tuple[int, int] | None = None) -> list[tuple]:
         """(function, *arguments) of the programs this objective compiles, for `legjax.ahead`: with
         population = (starts, keep), a population search's (score the starts, refine the kept),
         then the descent's. phi stands in for a point by its type."""
         static = (self.config, self.space, self.weights, self.aggregate)
+        gradient = (self.gradient_config, *static[1:], self.mode)
         dynamic = (self.params, self.keys, self.norm)
         out = []
         if population is not None:
             starts, keep = population
             out.append((_population_losses, *static, *dynamic, jnp.zeros((starts,) + phi.shape, phi.dtype)))
-            out.append((_population_evaluate, *static, self.mode, *dynamic, jnp.zeros((keep,) + phi.shape, phi.dtype)))
+            out.append((_population_evaluate, *gradient, *dynamic, jnp.zeros((keep,) + phi.shape, phi.dtype)))
             out.append((_population_losses, *static, *dynamic, jnp.zeros((keep,) + phi.shape, phi.dtype)))
-        return out + [(_evaluate, *static, self.mode, *dynamic, phi)]
+        return out + [(_evaluate, *gradient, *dynamic, phi)]
 
 
 def make_objective(config: Config, params: Params, space: TuningSpace, keys: jax.Array, weights: Weights, norm: Normalisers,
-                   mode: str = "forward", aggregate: Aggregate = MEAN) -> Objective:
-    """φ ↦ (gradient, aux) with the gradient by reverse (checkpointed) or forward mode; jitted."""
+                   mode: str = "forward", aggregate: Aggregate = MEAN, delay_adjoint: str = "history") -> Objective:
+    """φ ↦ (gradient, aux) with the gradient by reverse (checkpointed) or forward mode; jitted.
+    delay_adjoint: reverse mode's for the delay lines (Objective)."""
     if mode not in GRADIENT_MODES:
         raise InputError(f"gradient mode {mode!r} is not one of {list(GRADIENT_MODES)}")
-    return Objective(config, space, Weights(*weights), aggregate, mode, params, keys, norm)
+    if delay_adjoint not in DELAY_ADJOINTS:
+        raise InputError(f"delay_adjoint={delay_adjoint!r} is not one of {list(DELAY_ADJOINTS)}")
+    return Objective(config, space, Weights(*weights), aggregate, mode, params, keys, norm, delay_adjoint)

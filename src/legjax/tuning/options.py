@@ -226,12 +226,13 @@ class TuneOptions:
         """The options of a cascade's first stage (`inner_first`): smc alone, tuned on this run's
         scenarios, training batch, loss, force sensing and force law, with this run's torque limit
         (an equal budget), its steps and population this run's, the SMC's part of --tune and
-        --bound; no held-out study of its own."""
+        --bound; no held-out study of its own. Forward mode, whatever this run's: the SMC alone has
+        no delay line, and its few gains make forward mode the cheaper."""
         tune = None if self.tune is None else tuple(n for n in self.tune if n in SMC_LABELS)
         return dataclasses.replace(
             self, scheme="smc", tune=tune, bounds=tuple(b for b in self.bounds if b[0] in SMC_LABELS),
             order=None, predictor="oracle", delay=None, delay_mismatch=0.0, saturation=self.effective_saturation, z0_mode="absolute",
-            smith_filter=False, reference_feedforward=False, inner_first=False, start=None, baseline_smc=None,
+            smith_filter=False, reference_feedforward=False, inner_first=False, start=None, baseline_smc=None, mode="forward",
             adversary=False, conditions=False, max_ms=None, delay_interval=None,
         )  # fmt: skip
 
@@ -308,7 +309,10 @@ RECOMMENDED: dict[str, dict] = {
     # torques beyond the limit. docs/tuning.md, "The realistic world".
     "sp": {"starts": 64, "order": 2, "predictor": "model", "batch": 8, "force_sensor": "lowpass", "scenario": "realistic",
            "z0_mode": "bumpless", "force_law": "integral", "smith_filter": True, "weights": (0.25, 1.0, 1.0, 1.0), "test": 256,
-           "steps": 50, "short_steps": 35, "patience": 8, "reference_feedforward": True, "inner_first": True},
+           "steps": 50, "short_steps": 35, "patience": 8, "reference_feedforward": True, "inner_first": True,
+           # Reverse mode with the delay lines' history adjoint (Objective): 2.6× the loss at T = 30 s
+           # against forward mode's 7.5× over the 15 leaves (docs/performance.md).
+           "mode": "reverse"},
     # rhmpc: a QP per 10 ms makes each rollout ~10x an smc one, and jaxopt's implicit
     # differentiation is a custom VJP, which forward mode cannot go through.
     "rhmpc": {"starts": 16, "mode": "reverse"},

@@ -7,7 +7,7 @@ vmapped, jitted call per stage, so that the gradient descent starts in the best 
    the bounds.
 2. Score them all with the loss of the first stage (no gradients). If the Table 2 start diverges
    on the training batch its ISEs cannot normalise the loss; the members' median ISEs do instead.
-3. Refine the best `keep` with `steps` Adam steps each, all K as one vmapped forward-mode gradient.
+3. Refine the best `keep` with `steps` Adam steps each, all K as one vmapped gradient (the run's mode).
    A point whose rollouts diverge (or whose loss is not finite) scores +inf and is never chosen.
 4. Hand the best refined point to the tuner's stages.
 
