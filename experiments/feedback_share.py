@@ -48,6 +48,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     from legjax import mc
+    from legjax.io import atomic_path, write_json
 
     table = []
     for row, nominal in ROWS.items():
@@ -76,7 +77,7 @@ def main(argv=None) -> int:
     bound = table[0]["cut"]["p50"] / floor
     result = {"gains": args.gains, "n": args.n, "metric": METRIC, "rows": table, "floor_p50": floor,
               "cap_cut_over_floor": bound, "measured_cut_over_on": table[0]["cut_over_on"]}  # fmt: skip
-    (out / "feedback_share.json").write_text(json.dumps(result, indent=2) + "\n")
+    write_json(out / "feedback_share.json", result)
     lines = [f"# The outer feedback's share: settled ISE θ1 (t ≥ 10 s, rad²·s), {args.n} realistic scenarios (mc seed 7)", "",
              f"Gains: `{args.gains}`. Written by `python -m experiments.feedback_share`.", "",
              "| knobs set to nominal | feedback on p50 | p95 | max | cut p50 | p95 | max | cut / on (p50) |",
@@ -85,18 +86,22 @@ def main(argv=None) -> int:
         on, cut = e["on"], e["cut"]
         lines.append(f"| {e['row']} | {on['p50']:.4f} | {on['p95']:.4f} | {on['max']:.4f} | {cut['p50']:.4f} | {cut['p95']:.4f} "
                      f"| {cut['max']:.4f} | {e['cut_over_on']:.2f} |")  # fmt: skip
+    under = [f"the {e['row']} row's {fb} median by {floor - e[fb]['p50']:.4f}" for e in table[:-1] for fb in ("on", "cut")
+             if e[fb]["p50"] < floor]  # fmt: skip
+    below = f", as {', '.join(under)} does" if under else " (none of these rows' medians does)"
     verdict = (
         "With every knob but the start, the reference and the disturbance at nominal, the delayed measurement holds "
         "nothing the model predictor does not know (y(t − D) = ŷ(t − D') once the start has passed): on and cut are the "
         f"same loop (cut / on {table[-1]['cut_over_on']:.2f}) and their settled error is this controller's floor, {floor:.4f} "
         "at the median. The outer feedback can only remove what the knobs add above it: with these gains the cut as drawn, "
         f"{table[0]['cut']['p50']:.4f}, over the floor caps the ablation's ratio at the median near {bound:.2f} (measured: "
-        f"{table[0]['cut_over_on']:.2f}). An estimate, not a bound: a perturbed draw can fall below the floor by chance, as "
-        "the no-load row's median does by 0.0001. A ratio of 5 needs a floor (the tracking of the drawn reference) at most a "
-        "quarter of what the knobs add to the cut."
+        f"{table[0]['cut_over_on']:.2f}). An estimate, not a bound: a perturbed draw can fall below the floor by chance"
+        f"{below}. A ratio of 5 needs a floor (the tracking of the drawn reference) at most a quarter of what the knobs add "
+        "to the cut."
     )
     lines += ["", verdict, ""]
-    (out / "feedback_share.md").write_text("\n".join(lines))
+    with atomic_path(out / "feedback_share.md") as tmp:
+        tmp.write_text("\n".join(lines))
     print("\n".join(lines))
     return 0
 

@@ -3,6 +3,7 @@
 import math
 
 from legjax.bench.suite import Setup
+from legjax.gains import LADRC_SCHEMES
 
 NA = None  # a peer that does not run this figure
 
@@ -46,7 +47,8 @@ def table(f: dict, setup: Setup) -> tuple[list[dict], list[dict]]:
             for mode in ("forward", "reverse"):
                 s = f[f"default_grad_{mode}_T{T_grad:g}_s"]
                 default = " (the tuner's default)" if mode == f["default_grad_mode"] else ""
-                rows.append(_row(f"{d} tuner's own gradient, {mode} mode{default}, T = {T_grad:g} s", "s", s,
+                adjoint = ", the delay lines' history adjoint" if mode == "reverse" and d in LADRC_SCHEMES else ""  # Objective.delay_adjoint
+                rows.append(_row(f"{d} tuner's own gradient, {mode} mode{adjoint}{default}, T = {T_grad:g} s", "s", s,
                                  note=f"{what}; {s / loss:.2f}× its loss ({loss:.3g} s); {f[f'default_grad_{mode}_T{T_grad:g}_temp_mb']:.2g} MB XLA temp; "
                                       f"compile {f[f'default_grad_{mode}_T{T_grad:g}_compile_s']:.1f} s"))  # fmt: skip
         T_lo, T_hi, mode = f["default_grad_T"][0], f["default_grad_T"][-1], f["default_grad_mode"]
