@@ -35,7 +35,7 @@ def main() -> None:
     from legjax.tuning import TuneOptions, Tuner
 
     tuner = Tuner(TuneOptions.recommended("sp"))
-    objective = tuner.objective(args.stage)
+    objective = tuner.objective(args.stage)._replace(mode="forward")  # the layouts were measured in forward mode
     phi = jnp.asarray(tuner.space.encode(tuner.params.gains))
     print(f"T = {tuner.horizon(args.stage):g} s, {objective.keys.keys.shape[0]} rollouts, {phi.shape[0]} leaves")
     for batch in ("per-rollout delays", "one shared delay"):

@@ -55,8 +55,9 @@ def main(argv: list[str] | None = None) -> int:
         candidates = {
             "loss (forward pass)": jax.jit(loss),
             "reverse, checkpointed": objective("reverse"),
+            "reverse, checkpointed, history adjoint": objective("reverse", "history"),
             "reverse, no checkpoint": jax.jit(jax.grad(loss)),
-            "forward mode (jacfwd, the default)": objective("forward"),
+            "forward mode (jacfwd)": objective("forward"),
         }
         base = None
         for name, fn in candidates.items():

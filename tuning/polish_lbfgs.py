@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     phi = tuner.space.encode(tuned)
 
     def value(p):
-        return _loss(objective.config, objective.space, objective.weights, objective.aggregate, None, objective.params,
+        return _loss(objective.gradient_config, objective.space, objective.weights, objective.aggregate, None, objective.params,
                      objective.keys, objective.norm, p)[0]  # fmt: skip
 
     solver = optax.lbfgs()

@@ -37,7 +37,8 @@ def table(f: dict, setup: Setup) -> tuple[list[dict], list[dict]]:
             if f"grad_{mode}_T{T_grad:g}_s" not in f:
                 continue
             s = f[f"grad_{mode}_T{T_grad:g}_s"]
-            rows.append(_row(f"{f['grad_scheme']} loss gradient, {mode} mode, T = {T_grad:g} s", "s", s, note=f"{s / loss:.2f}× the loss ({loss:.3g} s); {f[f'grad_{mode}_T{T_grad:g}_temp_mb']:.2g} MB XLA temp"))
+            adjoint = ", JAX's transpose of the delay lines" if mode == "reverse" and f["grad_scheme"] in LADRC_SCHEMES else ""
+            rows.append(_row(f"{f['grad_scheme']} loss gradient, {mode} mode{adjoint}, T = {T_grad:g} s", "s", s, note=f"{s / loss:.2f}× the loss ({loss:.3g} s); {f[f'grad_{mode}_T{T_grad:g}_temp_mb']:.2g} MB XLA temp"))
     default_targets = []
     if "default_grad_T" in f:  # the tuner's own problem (issue 25): its default set, both modes
         d = f["default_grad_scheme"]
@@ -75,7 +76,7 @@ def table(f: dict, setup: Setup) -> tuple[list[dict], list[dict]]:
         {"target": f"{f['smc_batch']} smc rollouts ≥ 2× the Numba prange steps/s on the same cores", "value": f["smc_batch_steps_per_s"] / f["numba_batch_steps_per_s"] if has_numba else None, "limit": 2.0, "better": "higher"},
         {"target": "one sp rollout ≤ 2× one smc rollout", "value": f["sp_rollout_s"] / f["smc_rollout_s"], "limit": 2.0, "better": "lower"},
         {"target": "one rhmpc rollout ≤ 20× one smc rollout", "value": f["rhmpc_rollout_s"] / f["smc_rollout_s"], "limit": 20.0, "better": "lower"},
-        {"target": f"{f['grad_scheme']} loss gradient ({mode} mode, the tuner's default, {f['grad_params']} gains, {f['grad_batch']} seeds) ≤ 4× the loss, T = {T_hi:g} s",
+        {"target": f"{f['grad_scheme']} loss gradient ({mode} mode, {f['grad_params']} gains, {f['grad_batch']} seeds: issue 10's set) ≤ 4× the loss, T = {T_hi:g} s",
          "value": f[f"grad_{mode}_T{T_hi:g}_s"] / f[f"grad_loss_T{T_hi:g}_s"], "limit": 4.0, "better": "lower"},
         {"target": f"its memory from T = {T_lo:g} to {T_hi:g} s grows less than 3×", "value": mem_hi / mem_lo, "limit": 3.0, "better": "lower"},
         {"target": "compile time of any scheme's rollout < 10 s", "value": schemes[slowest], "limit": 10.0, "better": "lower"},
