@@ -34,6 +34,7 @@ OUTER_FEEDBACK = ("on", "cut")
 FORCE_LAWS = ("proportional", "integral")
 FORCE_REFERENCES = ("direct", "matched")
 Z0_MODES = ("absolute", "relative", "bumpless")
+DELAY_ADJOINTS = ("transpose", "history")  # how reverse mode differentiates the delay lines (legjax.delay)
 DELAY_SCHEMES = ("ladrc4", "sp")  # the paper's third group: sensor, 2 s delay, saturation
 
 
@@ -147,7 +148,7 @@ class Config:
         one_of("z0_mode", self.z0_mode, Z0_MODES)
         one_of("force_law", self.force_law, FORCE_LAWS)
         one_of("force_reference", self.force_reference, FORCE_REFERENCES)
-        one_of("delay_adjoint", self.delay_adjoint, ("transpose", "history"))
+        one_of("delay_adjoint", self.delay_adjoint, DELAY_ADJOINTS)
         for name in ("sensor_errors", "load_step", "smith_filter", "sensor_delay_varies"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise InputError(f"{name}={getattr(self, name)!r} must be True or False")

@@ -21,15 +21,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from legjax.ahead import precompilable
-from legjax.checks import InputError
-from legjax.config import Config, Params
+from legjax.checks import InputError, one_of
+from legjax.config import DELAY_ADJOINTS, Config, Params
 from legjax.metrics import rollout_metrics
 from legjax.scan import default_checkpoint
 from legjax.tuning import ledger
 from legjax.tuning.space import TuningSpace
 
 GRADIENT_MODES = ("reverse", "forward")
-DELAY_ADJOINTS = ("history", "transpose")  # Config.delay_adjoint: how reverse mode differentiates the delay lines
 
 
 class Robust(NamedTuple):
@@ -333,6 +332,5 @@ def make_objective(config: Config, params: Params, space: TuningSpace, keys: jax
     delay_adjoint: reverse mode's for the delay lines (Objective)."""
     if mode not in GRADIENT_MODES:
         raise InputError(f"gradient mode {mode!r} is not one of {list(GRADIENT_MODES)}")
-    if delay_adjoint not in DELAY_ADJOINTS:
-        raise InputError(f"delay_adjoint={delay_adjoint!r} is not one of {list(DELAY_ADJOINTS)}")
+    one_of("delay_adjoint", delay_adjoint, DELAY_ADJOINTS)
     return Objective(config, space, Weights(*weights), aggregate, mode, params, keys, norm, delay_adjoint)
