@@ -127,11 +127,11 @@ def test_the_tuners_programs_are_the_ones_its_population_and_steps_compile():
         "smc", T=0.3, short_T=0.2, steps=2, short_steps=1, batch=2, starts=3, keep=2, population_steps=1, seed=11
     )
     tuner = Tuner(options)
-    names = {"_evaluate", "_population_losses", "_population_evaluate", "batch_metrics"}
+    names = {"_evaluate", "_population_losses", "batch_metrics"}
     with CompileAhead() as ahead, RunProfile() as prof:
         ahead.submit_all(tuner.programs())
         ahead.join()
-        assert ahead.compiled == len(tuner.programs()) == 7 and not ahead.failures
+        assert ahead.compiled == len(tuner.programs()) == 5 and not ahead.failures
         with prof.phase("run"):
             state, opt_state = tuner.initial()
             while not tuner.done(state):

@@ -96,7 +96,6 @@ def _counted_programs(monkeypatch) -> dict:
         monkeypatch.setattr(objective_module, name, counted)
 
     wrap("_population_losses", "loss", "rows")
-    wrap("_population_evaluate", "gradient", "rows")
     wrap("_evaluate", "gradient", "one")
     wrap("batch_metrics_jit", "loss", None)
     return ran
@@ -115,9 +114,10 @@ def test_the_ledger_counts_the_diverging_start_path(monkeypatch):
     expected = (ran["loss"] + 3.0 * ran["gradient"]) / options.T
     assert tuner._start_diverges(tuner.stage(0)) and tuner.normaliser_phi is not None and trace.final.diverged == 0
     # the start's metrics, the 32 members scored twice (by Table 2's normalisers, which fail, then by
-    # the median member's), 2 × 2 refining gradients and 2 final scores, the chosen point's metrics,
-    # 3 descent gradients: 1 + 64 + 2 + 1 = 68 losses and 4 + 3 = 7 gradients, each of 2 rollouts of T
-    assert expected == pytest.approx(2 * (68 + 3.0 * 7), rel=1e-12)
+    # the median member's), 2 × 2 refining gradients and 2 final scores (by the gradient program),
+    # the chosen point's metrics, 3 descent gradients: 1 + 64 + 1 = 66 losses and 4 + 2 + 3 = 9
+    # gradients, each of 2 rollouts of T
+    assert expected == pytest.approx(2 * (66 + 3.0 * 9), rel=1e-12)
     assert trace.final.rollouts == pytest.approx(expected, rel=1e-12)
 
 

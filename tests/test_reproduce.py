@@ -1,5 +1,7 @@
 """`python -m experiments.reproduce`: bad input is one line and exit status 2, before anything runs or is written."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -55,3 +57,18 @@ def test_singular_crossings_are_where_sin_theta1d_changes_sign():
     a = np.arcsin(0.625)
     expected = sorted(x + 2 * np.pi * k for k in range(5) for x in (np.pi + a, 2 * np.pi - a) if x + 2 * np.pi * k <= 30.0)
     np.testing.assert_allclose(crossings, expected, atol=1e-6)
+
+
+def test_feedback_share_reruns_a_study_whose_gains_file_changed(tmp_path):
+    """A saved study is reused only for the same command and the gains the file holds now: the
+    command names the gains file, not its values, so a retune behind the same path must rerun."""
+    from experiments.feedback_share import _reusable
+
+    record = tmp_path / "study.json"
+    command = "python -m legjax.mc --scheme sp --gains g.json --seed 7"
+    gains = {"Kp": [85.3, 54.0], "Ki": 3491.0}
+    assert not _reusable(record, command, gains)
+    record.write_text(json.dumps({"command": command, "options": {"gains": gains}}))
+    assert _reusable(record, command, gains)
+    assert not _reusable(record, command, {**gains, "Ki": 3468.0})
+    assert not _reusable(record, command + " --n 16", gains)

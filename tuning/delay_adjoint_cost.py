@@ -37,7 +37,7 @@ def main(argv: list[str]) -> int:
     for stage in sorted({tuner.stage(0), tuner.stage(options.steps - 1)}):
         T = tuner.horizon(stage)
         objective = tuner.objective(stage)
-        programs = {"loss": objective.programs(phi, (1, 1))[0],
+        programs = {"loss": objective.programs(phi, 1)[0],
                     "forward mode": objective._replace(mode="forward").programs(phi)[-1],
                     "reverse mode, JAX's transpose": objective._replace(mode="reverse", delay_adjoint="transpose").programs(phi)[-1],
                     "reverse mode, history adjoint": objective._replace(mode="reverse", delay_adjoint="history").programs(phi)[-1]}  # fmt: skip

@@ -275,7 +275,7 @@ def default_gradient_figures(scheme: str, log, repeats: int = 5, **overrides) ->
         T = tuner.horizon(stage)
         out["default_grad_T"].append(T)
         objective = tuner.objective(stage)
-        programs = {"loss": objective.programs(phi, (1, 1))[0]}
+        programs = {"loss": objective.programs(phi, 1)[0]}
         for mode in ("forward", "reverse"):
             programs[mode] = objective._replace(mode=mode).programs(phi)[-1]
         for name, (fn, *args) in programs.items():

@@ -261,16 +261,12 @@ def _population_losses(config: Config, space: TuningSpace, weights: Weights, agg
     return jax.vmap(lambda phi: _loss(config, space, weights, aggregate, None, params, keys, norm, phi)[1])(phis)
 
 
-@precompilable(static_argnums=(0, 1, 2, 3, 4))
-def _population_evaluate(config: Config, space: TuningSpace, weights: Weights, aggregate: Aggregate, mode: str, params: Params, keys, norm, phis):
-    return jax.vmap(lambda phi: _evaluate(config, space, weights, aggregate, mode, params, keys, norm, phi))(phis)
-
-
 class Objective(NamedTuple):
     """φ ↦ (gradient, aux) of the tuning loss; one compiled program per (Config, space, weights,
     aggregate, mode, delay adjoint) and batch shape, shared by every tuner that asks for it (params,
-    keys and normalisers are traced arguments). `losses` and `gradients` do the same for a
-    population of points φ (P, n) in one vmapped call.
+    keys and normalisers are traced arguments). `losses` scores a population of points φ (P, n) in
+    one vmapped call; a population's gradients are this one-point program's, member by member
+    (`population._refine`).
 
     delay_adjoint: how reverse mode differentiates the LADRC schemes' delay lines
     (`Config.delay_adjoint`, `legjax.delay`): 'history' (the default), the read's cotangents in
@@ -305,24 +301,16 @@ class Objective(NamedTuple):
         ledger.add("loss", self.config.T, self.keys, phis.shape[0])
         return _population_losses(self.config, self.space, self.weights, self.aggregate, self.params, self.keys, self.norm, phis)
 
-    def gradients(self, phis):
-        """(gradient, aux) of each row of phis."""
-        ledger.add("gradient", self.config.T, self.keys, phis.shape[0])
-        return _population_evaluate(self.gradient_config, self.space, self.weights, self.aggregate, self.mode, self.params, self.keys, self.norm, phis)
-
-    def programs(self, phi, population: tuple[int, int] | None = None) -> list[tuple]:
+    def programs(self, phi, starts: int | None = None) -> list[tuple]:
         """(function, *arguments) of the programs this objective compiles, for `legjax.ahead`: with
-        population = (starts, keep), a population search's (score the starts, refine the kept),
-        then the descent's. phi stands in for a point by its type."""
+        `starts`, a population search's scoring of its starting points, then the gradient (which
+        the search's refinement and the descent share). phi stands in for a point by its type."""
         static = (self.config, self.space, self.weights, self.aggregate)
         gradient = (self.gradient_config, *static[1:], self.mode)
         dynamic = (self.params, self.keys, self.norm)
         out = []
-        if population is not None:
-            starts, keep = population
+        if starts is not None:
             out.append((_population_losses, *static, *dynamic, jnp.zeros((starts,) + phi.shape, phi.dtype)))
-            out.append((_population_evaluate, *gradient, *dynamic, jnp.zeros((keep,) + phi.shape, phi.dtype)))
-            out.append((_population_losses, *static, *dynamic, jnp.zeros((keep,) + phi.shape, phi.dtype)))
         return out + [(_evaluate, *gradient, *dynamic, phi)]
 
 

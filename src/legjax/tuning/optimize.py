@@ -224,8 +224,7 @@ class Tuner:
             out.append((batch_metrics_jit, config, params, self.train_keys))  # the start's metrics: the normalisers
             objective = make_objective(config, params, self.space, self.train_keys, self.weights, Normalisers(one, one, one),
                                        o.mode, Aggregate.parse(o.aggregate))  # fmt: skip
-            population = (o.starts, min(o.keep, o.starts)) if from_step == 0 and stage == self.stage(0) and o.starts > 1 else None
-            out += objective.programs(phi, population)
+            out += objective.programs(phi, o.starts if from_step == 0 and stage == self.stage(0) and o.starts > 1 else None)
         return out
 
     def initial(self, say: Callable[[str], None] | None = None) -> tuple[TrainState, Any]:

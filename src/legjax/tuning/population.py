@@ -1,5 +1,5 @@
-"""Multi-start search: a population of starting points around Table 2, scored and refined in one
-vmapped, jitted call per stage, so that the gradient descent starts in the best basin found.
+"""Multi-start search: a population of starting points around Table 2, scored in one vmapped,
+jitted call and the best refined by gradient, so that the descent starts in the best basin found.
 
 1. Draw `starts` points: the Table 2 point itself and `starts − 1` others. Each log-space gain is
    Table 2's times 10^U(−spread, spread); the linear gains in [0, 1] (k_ff, k_pv) are uniform on
@@ -7,7 +7,10 @@ vmapped, jitted call per stage, so that the gradient descent starts in the best 
    the bounds.
 2. Score them all with the loss of the first stage (no gradients). If the Table 2 start diverges
    on the training batch its ISEs cannot normalise the loss; the members' median ISEs do instead.
-3. Refine the best `keep` with `steps` Adam steps each, all K as one vmapped gradient (the run's mode).
+3. Refine the best `keep` with `steps` Adam steps each, every member's gradient by the descent's
+   own one-point program (the run's mode), member after member: a vmapped gradient of the K
+   members was a second large program per stage (51.7 s of a first run's compiling for sp) that
+   computed no faster on this 2-core machine (0.498 against 0.506 s for 4 members, docs/performance.md).
    A point whose rollouts diverge (or whose loss is not finite) scores +inf and is never chosen.
 4. Hand the best refined point to the tuner's stages.
 
@@ -100,26 +103,34 @@ def population_search(objective, space: TuningSpace, phis: np.ndarray, *, keep: 
 
 
 def _refine(objective, space: TuningSpace, phis, *, steps: int, lr: float, clip: float) -> tuple[np.ndarray, np.ndarray]:
-    """`steps` Adam steps from each row of phis, all rows as one vmapped gradient; each row's best
-    point and its score (+inf where it never scored a finite loss without divergence)."""
+    """`steps` Adam steps from each row of phis; each row's best point and its score (+inf where it
+    never scored a finite loss without divergence). The last evaluation only scores."""
     optimizer = optax.chain(optax.clip_by_global_norm(clip), optax.adam(optax.cosine_decay_schedule(lr, max(steps, 1), alpha=0.1)))
     phi = jnp.asarray(phis)
     opt_state = jax.vmap(optimizer.init)(phi)
     update = jax.jit(jax.vmap(optimizer.update))
     best_phi, best = phi, np.full(phi.shape[0], np.inf)
-    for _ in range(steps):
-        grad, aux = objective.gradients(phi)
+    for step in range(steps + 1):
+        grad, aux = _member_gradients(objective, phi)
         score = _score(aux)
         improved = score < best
         best_phi = jnp.where(improved[:, None], phi, best_phi)
         best = np.where(improved, score, best)
+        if step == steps:
+            break
         ok = jnp.asarray(np.isfinite(score))[:, None] & jnp.all(jnp.isfinite(grad), axis=1, keepdims=True)
         with jax.numpy_dtype_promotion("standard"):
             updates, opt_state = update(jnp.where(ok, grad, 0.0), opt_state, phi)
         phi = jnp.where(ok, space.project(phi + updates), best_phi)  # a diverging member goes back to its best point
-    final = _score(objective.losses(phi))
-    improved = final < best
-    return np.asarray(jnp.where(jnp.asarray(improved)[:, None], phi, best_phi)), np.where(improved, final, best)
+    return np.asarray(best_phi), best
+
+
+def _member_gradients(objective, phi):
+    """(gradient, aux) of each row of phi, stacked: the objective's one-point gradient (the program
+    the descent's steps run), row after row."""
+    rows = [jax.tree_util.tree_map(np.asarray, objective(member)) for member in phi]
+    grad, aux = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *rows)
+    return jnp.asarray(grad), aux
 
 
 def shared_rows(fn: Callable, rows: np.ndarray):
