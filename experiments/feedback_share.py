@@ -12,8 +12,8 @@ reference under the drawn disturbance. The feedback can only remove what the oth
 above that floor, so cut / floor caps the ablation's ratio for these gains (up to the sampling
 noise of the medians), whatever the outer loop does with its measurement. Every study is `python -m legjax.mc` on `--scenario realistic`
 (seed 7, the model predictor and the family's 200 rad/s force sensor, as the tuner evaluates);
-OUT/<row>_<on|cut>/ holds each, and a study whose study.json holds the command it would run is
-reused. OUT/feedback_share.json and .md hold the table docs/tuning.md quotes.
+OUT/<row>_<on|cut>/ holds each, and a study whose study.json holds the command it would run and
+the gains the file holds now is reused. OUT/feedback_share.json and .md hold the table docs/tuning.md quotes.
 """
 
 import argparse
@@ -39,6 +39,15 @@ def _slug(row: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in row.split(" (")[0]).strip("_")
 
 
+def _reusable(record: Path, command: str, gains: dict) -> bool:
+    """Whether a saved study is this one: the same command and the gains file's present values (the
+    command names the file, not what it holds)."""
+    if not record.is_file():
+        return False
+    saved = json.loads(record.read_text())
+    return saved.get("command") == command and saved.get("options", {}).get("gains") == gains
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m experiments.feedback_share")
     parser.add_argument("--gains", default="experiments/tuning/sp_realistic/gains.json")
@@ -50,6 +59,7 @@ def main(argv=None) -> int:
     from legjax import mc
     from legjax.io import atomic_path, write_json
 
+    gains = json.loads(Path(args.gains).read_text())["gains"]
     table = []
     for row, nominal in ROWS.items():
         entry = {"row": row, "nominal": [NOMINAL[k] for k in nominal]}
@@ -60,7 +70,7 @@ def main(argv=None) -> int:
                     "--n", str(args.n), "--seed", "7", "--out", str(study), "--force", "--quiet"]  # fmt: skip
             command = " ".join(["python -m legjax.mc", *argv])
             record = study / "study.json"
-            if not (record.is_file() and json.loads(record.read_text()).get("command") == command):
+            if not _reusable(record, command, gains):
                 code = mc.main(argv)
                 if code != 0:
                     return code

@@ -156,6 +156,13 @@ def tuned_section(mc: dict) -> list[str]:
 
 
 ROOT = Path(__file__).resolve().parent.parent.parent  # the repository
+
+
+def _worse_or_better(ratio: float) -> str:
+    """cut / on as words: '1.35× worse', or for a cut that does better, '1.27× better'."""
+    return f"{ratio:.2f}× worse" if ratio >= 1.0 else f"{1.0 / ratio:.2f}× better"
+
+
 ABLATION = Path(__file__).resolve().parent.parent / "tuning" / "sp_realistic" / "feedback_ablation.json"
 
 
@@ -194,7 +201,7 @@ def architecture_section() -> list[str]:
         f"tuned sp of `{data['gains']}` with its delayed outer feedback on and cut (the LESO sees the predictor's ŷ alone), "
         "and tuned smc alone; each row fixes the named knobs at 0. Made by `python tuning/feedback_ablation.py` (docs/tuning.md).",
         "",
-        "- Cut, the median is " + ", ".join(f"{ratios[arm]:.2f}× worse {('as drawn' if arm == 'as drawn' else 'with the ' + arm)}"
+        "- Cut, the median is " + ", ".join(f"{_worse_or_better(ratios[arm])} {('as drawn' if arm == 'as drawn' else 'with the ' + arm)}"
                                               for arm in arms) + "."
         + (f" Removing the {main_knob} shrinks what the delayed feedback is worth the most: in this architecture the slow, delayed "
            "outer loop is there for what the inner SMC cannot see or reject, a bias of its encoders (≤ 0.02 rad) and a load step (no "
