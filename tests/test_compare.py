@@ -87,7 +87,7 @@ def _counted_programs(monkeypatch) -> dict:
 
         def counted(*args):
             if any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(args)):
-                return original(*args)  # traced inside another program (the vmapped gradient's body): not a run
+                return original(*args)  # traced inside another program: not a run
             config, keys = args[0], args[-3] if points_arg else args[2]
             points = args[-1].shape[0] if points_arg == "rows" else 1
             ran[kind] += ledger.batch_size(keys) * config.T * points
@@ -105,7 +105,8 @@ def test_the_ledger_counts_the_diverging_start_path(monkeypatch):
     """Table 2 diverging on every training rollout (the one-step-late force sensor under K_f = 140):
     the tuner scores its population, normalises by its median member, searches, and scores the
     chosen point's ISEs: the gradient's ledger is what the programs ran, to the rollout. (The old
-    formula, by the options, counted 114 where 178 ran: the population is scored twice.)"""
+    formula, by the options, counted 114 where 178 ran then: the population is scored twice. 186
+    run now: the refinement's final scores come from the gradient program.)"""
     options = TuneOptions("smc", force_sensor="delay", bounds=(("Kf", 0.01, 200.0),), T=0.5, short_T=0.5, short_steps=0, steps=3,
                           batch=2, starts=32, keep=2, population_steps=2, spread=3.0)  # fmt: skip
     ran = _counted_programs(monkeypatch)

@@ -6,7 +6,7 @@ ranks its points by.
     count.rollouts(T_full, gradient_cost)     # rollout-equivalents of horizon T_full spent
 
 Every evaluation of the tuning loss goes through `legjax.tuning.objective` (an `Objective` call,
-its `losses` or `gradients`, or `start_metrics` for the start's and the normalising point's
+its `losses`, or `start_metrics` for the start's and the normalising point's
 ISEs), and each adds what it ran while a count is open: B rollouts of horizon T for each point,
 loss evaluations and gradient evaluations apart (in a multi-process run, each process counts
 the block of a population it evaluates, padding included). A gradient costs `gradient_cost` losses (a

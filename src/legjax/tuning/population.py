@@ -18,9 +18,10 @@ Deterministic: the draw comes from `numpy.random.default_rng((seed, 0x5EED))`.
 
 In a multi-process run (`legjax.cluster`) steps 2 and 3 are shared out: each process scores an
 equal block of the starting points and refines an equal block of the kept ones, and every process
-then holds every score (`cluster.allgather`), so all choose the same point. The blocks are smaller
-than one process's whole batch, so the scores agree with a one-process run to round-off (≈1e-12),
-not bit for bit.
+then holds every score (`cluster.allgather`), so all choose the same point. The starts' blocks are
+smaller than one process's whole batch, so their scores agree with a one-process run to round-off
+(≈1e-12), not bit for bit; the refinement runs the one-point gradient program whatever the block,
+so from the same kept points it agrees bit for bit.
 """
 
 import math
