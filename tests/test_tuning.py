@@ -70,6 +70,22 @@ def test_torque_penalty_against_numpy():
     np.testing.assert_allclose([float(streamed), float(stored)], expected, rtol=1e-12)
 
 
+def test_peak_excess_against_numpy():
+    """The loss's peak term, Σ_j max(peak |τ_j| / τ_max − 1, 0)², from the scan's peaks against NumPy
+    on the same run's commanded torques (Table 2's sp exceeds the limit at start-up); 0 for a limit
+    the run never reaches."""
+    from legjax.tuning.objective import peak_excess
+
+    config, params = legjax.configure("sp", T=2.5)
+    key = jax.random.PRNGKey(3)
+    tau = np.abs(np.asarray(legjax.rollout(config, params, key).tau))
+    expected = sum(max(tau[:-1, j].max() / 200 - 1, 0) ** 2 for j in (0, 1))
+    assert expected > 1.0
+    m = legjax.rollout_metrics(config, params, key)
+    assert float(peak_excess(m, params.torque_limit)) == pytest.approx(expected, rel=1e-12)
+    assert float(peak_excess(m, jnp.asarray(1.01 * tau.max()))) == 0.0
+
+
 # Horizons short enough that no sample crosses the |sin θ1| = s_min mask edge under small changes.
 FD_CASES = [("mpc", 1.0, None), ("smc", 1.0, None), ("ladrc", 1.0, None), ("ladrc4", 0.25, 0.1), ("sp", 0.25, 0.1)]
 
@@ -100,6 +116,29 @@ def test_gradient_matches_central_differences(scheme, T, delay):
     fd = np.array([(loss(phi.at[i].add(h)) - loss(phi.at[i].add(-h))) / (2 * h) for i in range(phi.shape[0])])
     np.testing.assert_allclose(grads["forward"], fd, rtol=1e-5, atol=1e-7 * np.max(np.abs(fd)))
     assert np.all(grads["forward"] != 0.0)
+
+
+def test_peak_term_gradient_matches_central_differences():
+    """The loss with the commanded torque's peak term (w_p = 1) under a 50 N·m limit that Table 2's
+    smc exceeds: the term is on (the loss is above its w_p = 0 value) and its exact gradient matches
+    central differences."""
+    options = TuneOptions("smc", T=1.0, short_T=1.0, batch=2, saturation=50.0)
+    config, params = options.setup(1.0)
+    space = options.space()
+    keys = keys_of(options.train_seeds)
+    norm = normalisers(config, params, keys)
+    phi = space.encode(params.gains) + 0.05 * jnp.arange(len(space.labels), dtype=jnp.float64) / len(space.labels)
+    with_peak = make_objective(config, params, space, keys, Weights(peak=1.0), norm, "forward")
+    grad, aux = with_peak(phi)
+    without = make_objective(config, params, space, keys, Weights(), norm, "forward")
+    assert float(aux["loss"]) > float(without(phi)[1]["loss"]) + 1e-3
+
+    def loss(p):
+        return float(with_peak(p)[1]["loss"])
+
+    h = 1e-6
+    fd = np.array([(loss(phi.at[i].add(h)) - loss(phi.at[i].add(-h))) / (2 * h) for i in range(phi.shape[0])])
+    np.testing.assert_allclose(np.asarray(grad), fd, rtol=1e-5, atol=1e-7 * np.max(np.abs(fd)))
 
 
 def _loss_by_hand(config, params, seeds, gains, baseline) -> float:
@@ -245,7 +284,7 @@ BAD = [
     (["--scheme", "smc", "--lr", "-1"], "lr=-1.0"),
     (["--scheme", "smc", "--batch", "0"], "batch=0"),
     (["--scheme", "smc", "--steps", "10", "--short-steps", "10"], "short_steps=10"),
-    (["--scheme", "smc", "--weights", "1,1"], "three or four comma-separated numbers"),
+    (["--scheme", "smc", "--weights", "1,1"], "three to five comma-separated numbers"),
     (["--scheme", "smc", "--mode", "sideways"], "invalid choice: 'sideways'"),
     (["--resume", "nowhere"], "is not a directory"),
     (["--tune", "Kf"], "required: --scheme"),

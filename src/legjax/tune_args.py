@@ -51,9 +51,9 @@ def parser() -> ArgumentParser:
     p.add_argument("--mode", default=None, choices=("reverse", "forward"),
                    help="gradient mode (default reverse for sp, with the delay lines' history adjoint, and for rhmpc; "
                         "forward otherwise, its memory independent of T)")
-    p.add_argument("--weights", default=None, help="weights of ISE_θ1, ISE_f, the torque penalty and (optional 4th) the settled ISE_θ1 "
-                   "(default 0.25,1,1,1 for sp, else 1,1,1)")
-    add_scenario_arguments(p, defaults="tune's sp defaults: --scenario realistic --z0-mode bumpless --force-law integral; "
+    p.add_argument("--weights", default=None, help="weights of ISE_θ1, ISE_f, the torque penalty, (optional 4th) the settled ISE_θ1 "
+                   "and (optional 5th) the commanded torque's peak beyond the limit (default 0.25,1,1,1,30 for sp, else 1,1,1)")
+    add_scenario_arguments(p, defaults="tune's sp defaults: --scenario realistic --z0-mode bumpless --force-law integral --force-reference matched; "
                                         "--outer-feedback is evaluated as an ablation, not tuned")  # fmt: skip
     p.add_argument("--baseline-smc", default=None, metavar="GAINS.json",
                    help="tuned smc gains to set beside the result in the scenario evaluation (the ablation 'SMC alone')")
@@ -106,9 +106,9 @@ def options_from_args(args):
         try:
             weights = tuple(float(w) for w in args.weights.split(","))
         except ValueError:
-            raise InputError(f"--weights {args.weights!r} must be three or four comma-separated numbers") from None
-        if len(weights) not in (3, 4):
-            raise InputError(f"--weights {args.weights!r} must be three or four comma-separated numbers")
+            raise InputError(f"--weights {args.weights!r} must be three to five comma-separated numbers") from None
+        if len(weights) not in (3, 4, 5):
+            raise InputError(f"--weights {args.weights!r} must be three to five comma-separated numbers")
     from legjax.scenarios import parse_knob
 
     if args.outer_feedback is not None:

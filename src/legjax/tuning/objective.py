@@ -56,6 +56,7 @@ class Weights(NamedTuple):
     force: float = 1.0
     torque: float = 1.0
     settled: float = 0.0  # w_s, the settled window's ISE θ1
+    peak: float = 0.0  # w_p, the commanded torque's peak beyond the limit (`peak_excess`)
     robust: Robust | None = None  # the robustness term (None: none)
 
 
@@ -155,16 +156,28 @@ def normalisers(config: Config, params: Params, keys: jax.Array) -> Normalisers:
     return normalisers_of(batch_metrics_jit(config, params, keys))
 
 
-def loss_from_metrics(m: dict, weights: Weights, norm: Normalisers) -> jax.Array:
+def loss_from_metrics(m: dict, weights: Weights, norm: Normalisers, torque_limit=None) -> jax.Array:
     """Per-rollout loss from batch metrics (shape of the batch). The force term uses the smooth
     regular-set weight (`legjax.regular_set.regular_weight`), so the loss has no jump where a sample
-    crosses |sin θ1| = s_min."""
-    return (
+    crosses |sin θ1| = s_min. The peak term (weights.peak > 0) needs the torque limit."""
+    loss = (
         weights.theta * m["ise_theta1"] / norm.ise_theta1
         + weights.force * m["ise_f_smooth"] / norm.ise_f
         + weights.torque * m["torque_penalty"]
         + weights.settled * m["ise_theta1_settled"] / norm.ise_theta1_settled
     )
+    if weights.peak:
+        loss = loss + weights.peak * peak_excess(m, torque_limit)
+    return loss
+
+
+def peak_excess(m: dict, torque_limit) -> jax.Array:
+    """Σ_j max(peak |τ_j| / τ_max − 1, 0)² per rollout: the commanded torque's largest excursion
+    beyond the limit, where `torque_penalty` integrates the excess over time (a start-up spike of
+    20 ms at 4× the limit costs it 0.18, this 9)."""
+    if torque_limit is None:
+        raise InputError("the loss's peak-torque term needs a torque limit (--saturation)")
+    return sum(jnp.square(jnp.maximum(m[name] / torque_limit - 1.0, 0.0)) for name in ("peak_tau1", "peak_tau2"))
 
 
 class Aggregate(NamedTuple):
@@ -222,7 +235,7 @@ def robust_penalty(config: Config, params: Params, robust: Robust) -> tuple[jax.
 def _loss(config: Config, space: TuningSpace, weights: Weights, aggregate: Aggregate, checkpoint, params: Params, keys, norm, phi):
     tuned = params._replace(gains=space.decode(phi, params.gains))
     m = batch_metrics(config, tuned, keys, checkpoint)
-    value = aggregate_losses(loss_from_metrics(m, weights, norm), m["diverged"], aggregate)
+    value = aggregate_losses(loss_from_metrics(m, weights, norm, tuned.torque_limit), m["diverged"], aggregate)
     robust = {}
     if weights.robust is not None:  # the nominal loop's margins, added to the batch's loss
         penalty, peaks = robust_penalty(config, tuned, weights.robust)

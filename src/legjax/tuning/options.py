@@ -37,7 +37,7 @@ class TuneOptions:
     clip: float = 1.0
     patience: int = 15
     mode: str = "forward"
-    weights: tuple[float, ...] = (1.0, 1.0, 1.0)  # w_θ, w_f, w_τ[, w_s] (objective.Weights)
+    weights: tuple[float, ...] = (1.0, 1.0, 1.0)  # w_θ, w_f, w_τ[, w_s[, w_p]] (objective.Weights)
     mismatch: float = 0.0  # each training rollout's true plant p scaled by U(1 − m, 1 + m)
     checkpoint_every: int = 10
     order: int | None = None  # LESO order N of the LADRC schemes (None: Table 2's)
@@ -106,8 +106,8 @@ class TuneOptions:
             raise InputError(f"--mismatch and --delay-mismatch apply to the paper scenario; the {self.scenario!r} family draws the "
                              "true plant and delay itself (override them with --knob plant_factors=LO:HI, --knob delay_factor=LO:HI)")  # fmt: skip
         check_mismatch(max(0.0, 1.0 - fam.plant_factors[0], fam.plant_factors[1] - 1.0), default_plant().p)
-        if len(self.weights) not in (3, 4):
-            raise InputError(f"weights={list(self.weights)!r} must be three or four numbers (θ1, f, torque[, settled θ1])")
+        if len(self.weights) not in (3, 4, 5):
+            raise InputError(f"weights={list(self.weights)!r} must be three to five numbers (θ1, f, torque[, settled θ1[, peak torque]])")
         d = self.delay_mismatch
         if isinstance(d, bool) or not isinstance(d, (int, float)) or not 0.0 <= d < 1.0:
             raise InputError(f"delay_mismatch={d!r} must be in [0, 1)")
@@ -306,9 +306,14 @@ RECOMMENDED: dict[str, dict] = {
     # designed inner loop first (the SMC tuned alone, then the whole from there) and the LADRC
     # tracks in its feedforward form (k_rf tuned). The whole-run ISE θ1, mostly the start-up from up
     # to 1.3 rad of initial error, weighs 0.25: at 1 the tuner bought a fast start with commanded
-    # torques beyond the limit. docs/tuning.md, "The realistic world".
+    # torques beyond the limit. The fifth weight, 30 on the commanded torque's peak beyond the limit
+    # (P_peak), keeps the start-up's commands near the ±200 N·m the motors give (held-out p99 222
+    # against 791 N·m without it), and the force feedback compares the sensed force with the
+    # reference through the sensor's model (force_reference 'matched'), which with the peak term
+    # tracks 2.2x better than 'direct' and halves the paper scenario's ISE f. docs/tuning.md,
+    # "The realistic world".
     "sp": {"starts": 64, "order": 2, "predictor": "model", "batch": 8, "force_sensor": "lowpass", "scenario": "realistic",
-           "z0_mode": "bumpless", "force_law": "integral", "smith_filter": True, "weights": (0.25, 1.0, 1.0, 1.0), "test": 256,
+           "z0_mode": "bumpless", "force_law": "integral", "force_reference": "matched", "smith_filter": True, "weights": (0.25, 1.0, 1.0, 1.0, 30.0), "test": 256,
            "steps": 50, "short_steps": 35, "patience": 8, "reference_feedforward": True, "inner_first": True,
            # Reverse mode with the delay lines' history adjoint (Objective): 2.6× the loss at T = 30 s
            # against forward mode's 7.5× over the 15 leaves (docs/performance.md).

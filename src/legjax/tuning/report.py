@@ -37,7 +37,7 @@ def held_out(tuner, tuned_gains) -> dict:
     out = {}
     for name, m in metrics.items():
         m = {k: np.asarray(v) for k, v in m.items()}
-        m["loss"] = np.asarray(loss_from_metrics(m, tuner.weights, norm))
+        m["loss"] = np.asarray(loss_from_metrics(m, tuner.weights, norm, params.torque_limit))
         out[name] = m
     return out
 
