@@ -310,7 +310,7 @@ RECOMMENDED: dict[str, dict] = {
     # (P_peak), keeps the start-up's commands near the ±200 N·m the motors give (held-out p99 222
     # against 791 N·m without it), and the force feedback compares the sensed force with the
     # reference through the sensor's model (force_reference 'matched'), which with the peak term
-    # tracks 2.2x better than 'direct' and halves the paper scenario's ISE f. docs/tuning.md,
+    # tracks 2.2x better than 'direct' and takes 42 % off the paper scenario's ISE f. docs/tuning.md,
     # "The realistic world".
     "sp": {"starts": 64, "order": 2, "predictor": "model", "batch": 8, "force_sensor": "lowpass", "scenario": "realistic",
            "z0_mode": "bumpless", "force_law": "integral", "force_reference": "matched", "smith_filter": True, "weights": (0.25, 1.0, 1.0, 1.0, 30.0), "test": 256,
