@@ -13,7 +13,7 @@ from legjax.tune import main
 from legjax.tuning import TuneOptions, Tuner, Weights, available, make_objective, make_space
 from legjax.tuning import checkpoint as ckpt
 from legjax.tuning.batches import keys_of
-from legjax.tuning.objective import normalisers
+from legjax.tuning.objective import batch_metrics_jit, loss_from_metrics, normalisers, peak_excess
 
 
 def test_space_round_trip_and_subsets():
@@ -74,8 +74,6 @@ def test_peak_excess_against_numpy():
     """The loss's peak term, Σ_j max(peak |τ_j| / τ_max − 1, 0)², from the scan's peaks against NumPy
     on the same run's commanded torques (Table 2's sp exceeds the limit at start-up); 0 for a limit
     the run never reaches."""
-    from legjax.tuning.objective import peak_excess
-
     config, params = legjax.configure("sp", T=2.5)
     key = jax.random.PRNGKey(3)
     tau = np.abs(np.asarray(legjax.rollout(config, params, key).tau))
@@ -120,8 +118,8 @@ def test_gradient_matches_central_differences(scheme, T, delay):
 
 def test_peak_term_gradient_matches_central_differences():
     """The loss with the commanded torque's peak term (w_p = 1) under a 50 N·m limit that Table 2's
-    smc exceeds: the term is on (the loss is above its w_p = 0 value) and its exact gradient matches
-    central differences."""
+    smc exceeds: the objective's loss is the w_p = 0 loss plus P_peak of every rollout, and its
+    exact gradient matches central differences."""
     options = TuneOptions("smc", T=1.0, short_T=1.0, batch=2, saturation=50.0)
     config, params = options.setup(1.0)
     space = options.space()
@@ -130,8 +128,12 @@ def test_peak_term_gradient_matches_central_differences():
     phi = space.encode(params.gains) + 0.05 * jnp.arange(len(space.labels), dtype=jnp.float64) / len(space.labels)
     with_peak = make_objective(config, params, space, keys, Weights(peak=1.0), norm, "forward")
     grad, aux = with_peak(phi)
-    without = make_objective(config, params, space, keys, Weights(), norm, "forward")
-    assert float(aux["loss"]) > float(without(phi)[1]["loss"]) + 1e-3
+    # the same loss from the batch's metrics (the program `normalisers` compiled), its peak term apart
+    m = batch_metrics_jit(config, params._replace(gains=space.decode(phi, params.gains)), keys)
+    peak = np.asarray(peak_excess(m, params.torque_limit))
+    assert np.all(~np.asarray(m["diverged"])) and np.all(peak > 1e-3)
+    by_hand = np.mean(np.asarray(loss_from_metrics(m, Weights(), norm)) + peak)
+    assert float(aux["loss"]) == pytest.approx(by_hand, rel=1e-12)
 
     def loss(p):
         return float(with_peak(p)[1]["loss"])
@@ -435,7 +437,7 @@ def test_chunked_metrics_are_the_whole_batchs():
     vectorised code for another batch width may differ in the last bits (a loop that is unstable
     by construction, as Table 2's K_f = 140 under the lowpass sensor, amplifies those)."""
     from legjax.scenarios import draw_batch, family
-    from legjax.tuning.objective import ScenarioBatch, batch_metrics_jit, chunked_batch_metrics
+    from legjax.tuning.objective import ScenarioBatch, chunked_batch_metrics
 
     fam = family("realistic", force_sensor="ideal")
     config, params = legjax.configure("sp", T=3.0, scenario=fam, predictor="model")
