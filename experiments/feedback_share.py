@@ -57,9 +57,9 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     from legjax import mc
-    from legjax.io import atomic_path, write_json
+    from legjax.io import atomic_path, load_gains_file, write_json
 
-    gains = json.loads(Path(args.gains).read_text())["gains"]
+    gains = load_gains_file(args.gains, "sp")  # the values `mc` records in each study.json
     table = []
     for row, nominal in ROWS.items():
         entry = {"row": row, "nominal": [NOMINAL[k] for k in nominal]}

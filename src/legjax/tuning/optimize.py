@@ -204,10 +204,10 @@ class Tuner:
         """The Table 2 gains' loss on the full-horizon training batch (the reference for the result)."""
         self.objective(1)  # evaluates the full-horizon baseline once, for the normalisers
         m = self.baseline_metrics[1]
-        limit = self._setup(1)[1].torque_limit
-        loss = aggregate_losses(loss_from_metrics(m, self.weights, self.norms[1], limit), m["diverged"], Aggregate.parse(self.options.aggregate))
+        config, params = self._setup(1)
+        loss = aggregate_losses(loss_from_metrics(m, self.weights, self.norms[1], params.torque_limit), m["diverged"],
+                                Aggregate.parse(self.options.aggregate))  # fmt: skip
         if self.weights.robust is not None:  # the start's robustness term, as every loss the tuner scores has it
-            config, params = self._setup(1)
             loss = loss + robust_penalty(config, params, self.weights.robust)[0]
         return float(loss)
 

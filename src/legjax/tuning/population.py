@@ -129,9 +129,9 @@ def _refine(objective, space: TuningSpace, phis, *, steps: int, lr: float, clip:
 def _member_gradients(objective, phi):
     """(gradient, aux) of each row of phi, stacked: the objective's one-point gradient (the program
     the descent's steps run), row after row."""
-    rows = [jax.tree_util.tree_map(np.asarray, objective(member)) for member in phi]
-    grad, aux = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *rows)
-    return jnp.asarray(grad), aux
+    rows = [objective(member) for member in phi]  # dispatched one after the other, read once below
+    grad, aux = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *rows)
+    return grad, jax.tree_util.tree_map(np.asarray, aux)
 
 
 def shared_rows(fn: Callable, rows: np.ndarray):
