@@ -134,7 +134,7 @@ class History:
 
 def simulate(scheme, d_seq, dt=1e-3, gains=None, saturate=False, limit=200.0, delay=0.0, sensor=False,
              predictor="oracle", leso="zoh", order=None, p_true=P, control_delay=0.0, force_sensor="ideal",
-             force_bandwidth=200.0, force_reference="direct", force_law="proportional", s_min=0.05):  # fmt: skip
+             force_bandwidth=200.0, force_reference="direct", force_law="proportional", s_min=0.05, force_samples="all"):  # fmt: skip
     """Closed loop on t_k = k·dt for len(d_seq) samples; returns a dict of arrays.
 
     force_sensor 'delay' or 'lowpass': the controller feeds back f_m, the sensor's output, which
@@ -144,12 +144,16 @@ def simulate(scheme, d_seq, dt=1e-3, gains=None, saturate=False, limit=200.0, de
     f_m with f̄_d, f_d put through the same recursion (from f_d(0)); the feedforward stays f_d.
     force_law 'integral' (smc with a sampled sensor only): f† = f_d + w·[K_f (f_c − f_m) + K_i ξ],
     ξ⁺ = ξ + dt·w·(f_c − f_m), ξ(0) = 0, f_c the compared reference (f_d or f̄_d) and w the
-    smoothstep of |sin θ1| over [s_min/2, 3 s_min/2]."""
+    smoothstep of |sin θ1| over [s_min/2, 3 s_min/2]. force_samples 'regular' (integral law only):
+    the controller feeds back its copy c of the reading, in which the force of each step is weighed
+    by v, the smoothstep over [s_min/4, 3 s_min/4], and its share 1 − v replaced by f_d:
+    c⁺ = a·c + v·(f_m⁺ − a·f_m) + (1 − v)(1 − a)·f_d, c(0) = f_m(0)."""
     n = len(d_seq)
     x = np.array([1.5, 0.0])
     f_m = 50.0  # f_d(0)
     f_bar = 50.0  # the sensor's model of f_d, from the same f_d(0)
     xi = 0.0  # the integral force law's ∫ w·(f_c − f_m) dt
+    copy = f_m  # force_samples 'regular': the reading with the samples near sin θ1 = 0 replaced
     if force_law == "integral" and (scheme != "smc" or force_sensor == "ideal"):
         raise NotImplementedError("the reference's integral force law is smc's under a sampled force sensor")
     a_f = 0.0 if force_sensor == "delay" else math.exp(-force_bandwidth * dt)
@@ -217,19 +221,26 @@ def simulate(scheme, d_seq, dt=1e-3, gains=None, saturate=False, limit=200.0, de
             f, tau, tau_app = solve_loop(x, d, tau_a, tau_b, limit, saturate, closed, p_true)
         else:
             compared = f_bar if force_reference == "matched" else f_d
+            fed = f_m
             if force_law == "integral":  # τ = τ0 + J (f_d + w (K_f f_c + K_i ξ)) − w K_f J f_m
                 J = leg_matrices(x[0], x[1])[5]
                 s = min(max((abs(J[1]) / LINK - 0.5 * s_min) / s_min, 0.0), 1.0)
                 w = s * s * (3.0 - 2.0 * s)
+                s = min(max((abs(J[1]) / LINK - 0.25 * s_min) / (0.5 * s_min), 0.0), 1.0)
+                v = s * s * (3.0 - 2.0 * s)
+                fed = copy if force_samples == "regular" else f_m
                 tau_a = tau0 + J * (f_d + w * (gains["Kf"] * compared + gains["Ki"] * xi))
                 tau_b = -w * gains["Kf"] * J
-                xi = xi + dt * w * (compared - f_m)
+                xi = xi + dt * w * (compared - fed)
             elif force_reference == "matched" and scheme != "mpc":  # τ_a = τ0 + J (f_d + K_f f̄_d) instead of τ0 + J (1 + K_f) f_d
                 tau_a = tau_a + gains["Kf"] * leg_matrices(x[0], x[1])[5] * (f_bar - f_d)
-            tau = tau_a + tau_b * f_m
+            tau = tau_a + tau_b * fed
             tau_app = np.clip(tau, -limit, limit) if saturate else tau
             f = accel_and_force(x, tau_app + d, p_true)[1]
-            f_m = a_f * f_m + (1.0 - a_f) * f
+            f_next = a_f * f_m + (1.0 - a_f) * f
+            if force_samples == "regular":
+                copy = a_f * copy + v * (f_next - a_f * f_m) + (1.0 - v) * (1.0 - a_f) * f_d
+            f_m = f_next
             f_bar = a_f * f_bar + (1.0 - a_f) * f_d
         for key, value in (("theta1", x[0]), ("dtheta1", x[1]), ("f", f), ("tau", tau), ("tau_applied", tau_app), ("measurement", meas)):
             out[key].append(value)

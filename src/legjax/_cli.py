@@ -153,7 +153,7 @@ def rhmpc_options(args) -> dict:
 
 
 def add_scenario_arguments(parser, defaults: str = "") -> None:
-    """--scenario, --knob, --outer-feedback, --z0-mode, --force-law and --force-reference (MODEL.md §9), shared by
+    """--scenario, --knob, --outer-feedback, --z0-mode, --force-law, --force-reference and --force-samples (MODEL.md §9), shared by
     simulate, mc and tune; `scenario_options(args)` turns them into a Family and Config fields.
     defaults: a note on the command's own defaults, appended to --scenario's help."""
     from legjax.config import FORCE_LAWS, OUTER_FEEDBACK, Z0_MODES
@@ -175,6 +175,15 @@ def add_scenario_arguments(parser, defaults: str = "") -> None:
     parser.add_argument("--force-law", default=None, choices=FORCE_LAWS,
                         help="SMC force law: proportional (Eq. 19, the default) or integral (adds K_i of the gains)")
     add_force_reference_argument(parser, "the gains file's, else direct")
+    add_force_samples_argument(parser, "the gains file's, else all")
+
+
+def add_force_samples_argument(parser, default_text: str) -> None:
+    from legjax.config import FORCE_SAMPLES
+
+    parser.add_argument("--force-samples", default=None, choices=FORCE_SAMPLES,
+                        help="integral force law under a sampled force sensor: feed back all of its samples, or regular (replace "
+                             f"those taken near the singularity, sin θ1 ≈ 0, by the reference through the sensor's model); default {default_text}")  # fmt: skip
 
 
 def add_force_reference_argument(parser, default_text: str) -> None:
@@ -201,7 +210,7 @@ def scenario_options(args):
         fam = family(args.scenario or "paper", **knobs)  # Family checks every knob and its force sensor
         if getattr(args, "force_sensor", None) is not None:
             fam = dataclasses.replace(fam, force_sensor=args.force_sensor)
-    fields = {name: getattr(args, name) for name in ("outer_feedback", "z0_mode", "force_law", "force_reference")
+    fields = {name: getattr(args, name) for name in ("outer_feedback", "z0_mode", "force_law", "force_reference", "force_samples")
               if getattr(args, name, None) is not None}
     if args.smith_filter is not None:
         fields["smith_filter"] = args.smith_filter == "on"

@@ -33,6 +33,7 @@ FORCE_SENSORS = ("ideal", "delay", "lowpass")
 OUTER_FEEDBACK = ("on", "cut")
 FORCE_LAWS = ("proportional", "integral")
 FORCE_REFERENCES = ("direct", "matched")
+FORCE_SAMPLES = ("all", "regular")
 Z0_MODES = ("absolute", "relative", "bumpless")
 DELAY_ADJOINTS = ("transpose", "history")  # how reverse mode differentiates the delay lines (legjax.delay)
 DELAY_SCHEMES = ("ladrc4", "sp")  # the paper's third group: sensor, 2 s delay, saturation
@@ -87,6 +88,13 @@ class Config:
       exactly when f = f_d: without it the loop tracks the sensor's lag, f − f_d ≈ ḟ_d/ω_f;
       docs/model.md). The feedforward f_d is unchanged. With the ideal sensor the model is the
       identity and 'matched' is 'direct'. Schemes with an SMC only.
+    force_samples: which of the sampled force sensor's samples the integral law feeds back: 'all'
+      (every one) or 'regular': a sample taken where the force is unobservable (the regular-set
+      weight w < 1 at its instant) is replaced, in the controller's copy of the reading, by the
+      force reference through the sensor's model, so that the rigid model's 1/sin θ1 spike near the
+      singularity does not linger in a lowpass reading after the gate w reopens
+      (`inner_loop.force_samples_update`, docs/model.md). force_law='integral' only; with the
+      ideal sensor (no memory) 'regular' is 'all'.
     smith_filter: the filtered Smith predictor (sp only): the correction y − ŷ(t − D') passes a
       first-order lowpass of time constant `gains.Tf` before it reaches the LESO
       (`controllers.smith_predictor.filtered_correction`); False (the paper's): none.
@@ -131,6 +139,7 @@ class Config:
     load_step: bool = False
     force_law: str = "proportional"
     force_reference: str = "direct"
+    force_samples: str = "all"
     outer_feedback: str = "on"
     z0_mode: str = "absolute"
     smith_filter: bool = False
@@ -148,6 +157,7 @@ class Config:
         one_of("z0_mode", self.z0_mode, Z0_MODES)
         one_of("force_law", self.force_law, FORCE_LAWS)
         one_of("force_reference", self.force_reference, FORCE_REFERENCES)
+        one_of("force_samples", self.force_samples, FORCE_SAMPLES)
         one_of("delay_adjoint", self.delay_adjoint, DELAY_ADJOINTS)
         for name in ("sensor_errors", "load_step", "smith_filter", "sensor_delay_varies"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
@@ -156,6 +166,9 @@ class Config:
             raise InputError(f"force_law={self.force_law!r} applies only to the schemes with an SMC, not {self.scheme!r}")
         if self.force_reference != "direct" and self.scheme in ("mpc", "rhmpc"):
             raise InputError(f"force_reference={self.force_reference!r} applies only to the schemes with an SMC, not {self.scheme!r}")
+        if self.force_samples != "all" and self.force_law != "integral":
+            raise InputError(f"force_samples={self.force_samples!r} needs force_law='integral' (its regular-set weight), "
+                             f"not {self.force_law!r}")  # fmt: skip
         if self.outer_feedback == "cut" and self.scheme != "sp":
             raise InputError(f"outer_feedback='cut' applies only to scheme 'sp' (the LESO then sees the predictor's ŷ alone), not {self.scheme!r}")
         if self.smith_filter and self.scheme != "sp":

@@ -189,12 +189,12 @@ def load_gains_file(path: str | os.PathLike, scheme: str) -> dict:
     return data
 
 
-STRUCTURE_FIELDS = ("z0_mode", "force_law", "force_reference", "smith_filter")
+STRUCTURE_FIELDS = ("z0_mode", "force_law", "force_reference", "force_samples", "smith_filter")
 
 
 def load_gains_structure(path: str | os.PathLike) -> dict:
     """The Config fields a tuner's gains file says its gains were tuned with ("structure": the LESO's
-    ẑ(0) mode, the force law and its reference, the Smith filter), or {} for a file without them."""
+    ẑ(0) mode, the force law, its reference and its samples, the Smith filter), or {} for a file without them."""
     data = json.loads(Path(path).read_text(), parse_constant=_reject_constant)  # load_gains_file checked it
     structure = data.get("structure") if isinstance(data, dict) else None
     if not isinstance(structure, dict):

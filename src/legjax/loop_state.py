@@ -39,6 +39,7 @@ class LoopState(NamedTuple):
     f_measured: tuple  # the sampled force sensor's output (f_m,), or () for the ideal sensor
     f_ref_sensed: tuple  # (f̄_d,): f_d through the force sensor's model (Config.force_reference 'matched'), or ()
     force_integral: tuple  # the SMC's integral of the force error ξ (N·s), or () without an SMC
+    force_samples: tuple  # (δ, P, q) of Config.force_samples 'regular' (`inner_loop.force_samples_update`), or ()
     smith_correction: tuple  # the filtered Smith predictor's correction c_f (rad), or ()
     mpc: tuple  # rhmpc's QP solution (a controllers.rhmpc.Warm), whose first move is the torque held, or ()
     diverged: jax.Array  # () bool

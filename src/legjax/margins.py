@@ -18,6 +18,7 @@ from legjax._cli import (
     UsageError,
     add_cache_argument,
     add_force_reference_argument,
+    add_force_samples_argument,
     add_force_sensor_arguments,
     add_saturation_argument,
     announce_float64,
@@ -52,6 +53,7 @@ def _parser() -> ArgumentParser:
     add_force_sensor_arguments(p, default=None, default_text="the gains file's run's, else ideal")
     p.add_argument("--force-law", default=None, choices=FORCE_LAWS, help="SMC force law (default the gains file's)")
     add_force_reference_argument(p, "the gains file's, else direct")
+    add_force_samples_argument(p, "the gains file's, else all")
     p.add_argument("--smith-filter", default=None, choices=("on", "off"), help="sp: the filtered Smith predictor (default the gains file's)")
     p.add_argument("--order", type=int, default=None, help="LADRC order N (default the gains file's, else Table 2's)")
     p.add_argument("--json", default=None, help="write the margins to this .json")
@@ -67,7 +69,7 @@ def _configure(args):
     fields = {}
     if args.force_sensor is not None:
         fields["force_sensor"] = args.force_sensor
-    for name in ("force_law", "force_reference", "order"):
+    for name in ("force_law", "force_reference", "force_samples", "order"):
         if getattr(args, name) is not None:
             fields[name] = getattr(args, name)
     if args.smith_filter is not None:
@@ -99,7 +101,7 @@ def report(lin, m, config) -> dict:
         "gain_crossovers": list(m.gain_crossovers),
         "states": list(lin.states),
         "structure": {"order": config.order, "predictor": config.predictor, "force_sensor": config.force_sensor,
-                      "force_law": config.force_law, "force_reference": config.force_reference, "smith_filter": config.smith_filter, "saturation": config.saturation},
+                      "force_law": config.force_law, "force_reference": config.force_reference, "force_samples": config.force_samples, "smith_filter": config.smith_filter, "saturation": config.saturation},
     }  # fmt: skip
     return json_safe(body)
 

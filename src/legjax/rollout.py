@@ -39,7 +39,15 @@ from legjax.controllers.ladrc import controller_gains, leso_discrete
 from legjax.controllers.rhmpc import cold_start, plan_of, rhmpc_command
 from legjax.disturbance import disturbance, draw
 from legjax.gains import LADRC_SCHEMES, strongly_typed
-from legjax.inner_loop import force_integral_update, has_force_integral, inner_loop
+from legjax.inner_loop import (
+    cleaned_reading,
+    force_integral_update,
+    force_samples_update,
+    force_sensor_pole,
+    has_force_integral,
+    inner_loop,
+    sample_weight,
+)
 from legjax.loop_state import BUFFERS, CHANNELS, Channels, LoopState, Precomputed, Sample, components
 from legjax.noise import draw_unit_noise
 from legjax.outer_loop import initial_outer_state, outer_loop
@@ -80,13 +88,15 @@ def _initial_state(config: Config, params: Params, pre: Precomputed, noise0=None
     x0 = (params.x0[0], params.x0[1])
     state = LoopState(
         x=x0, z=(), sensor=(), sensor_buffer=empty, predictor_sensor=(), predictor_buffer=empty, model_x=(),
-        control_buffer=empty, f_measured=(), f_ref_sensed=(), force_integral=(), smith_correction=(), mpc=(), diverged=jnp.asarray(False),
+        control_buffer=empty, f_measured=(), f_ref_sensed=(), force_integral=(), force_samples=(), smith_correction=(), mpc=(), diverged=jnp.asarray(False),
         t_diverged=jnp.asarray(-1.0, dtype=dtype),
     )  # fmt: skip
     if has_force_integral(config):
         state = state._replace(force_integral=(jnp.zeros_like(x0[0]),))
     if config.force_sensor != "ideal":  # before the first sample, the sensor reads the reference f_d(0)
         state = state._replace(f_measured=(reference(params.reference, jnp.zeros_like(x0[0])).f,))
+        if config.force_samples == "regular":  # and every sample before t = 0 counts as regular
+            state = state._replace(force_samples=(jnp.zeros_like(x0[0]),) * 3)
     if config.force_reference == "matched" and state.f_measured:  # the sensor's model, started where the sensor is
         state = state._replace(f_ref_sensed=state.f_measured)
     if config.scheme == "rhmpc":  # no plan yet: the first is made at k = 0, its rate cost against τ = 0
@@ -145,21 +155,28 @@ def _step(config: Config, params: Params, pre: Precomputed, state: LoopState, in
         nxt["mpc"] = _rhmpc_plan(config, params, state._replace(x=x_measured), k)
     force_noise = None if noise is None else params.noise.force * noise[3]
     f_compared = state.f_ref_sensed[0] if state.f_ref_sensed else None  # the matched reference f̄_d, or f_d itself (None)
-    loop, fed_back, terms = inner_loop(config, params, params.plant, x, ref, u, d, state.f_measured, nxt.get("mpc", ()),
+    a = force_sensor_pole(config, params)
+    f_read = state.f_measured
+    if state.force_samples:  # the reading with the irregular set's samples replaced (Config.force_samples)
+        reading = f_read[0] if force_noise is None else f_read[0] + force_noise
+        cleaned, delta = cleaned_reading(state.force_samples, reading, a)
+        f_read, force_noise = (cleaned,), None
+    loop, fed_back, terms = inner_loop(config, params, params.plant, x, ref, u, d, f_read, nxt.get("mpc", ()),
                                         x_measured=x_measured, force_noise=force_noise, force_integral=state.force_integral,
                                         f_compared=f_compared)  # fmt: skip
     if state.force_integral:
         compared = ref.f if f_compared is None else f_compared
         nxt["force_integral"] = (force_integral_update(config, params, terms, state.force_integral[0], compared, fed_back),)
+    if state.force_samples:
+        nxt["force_samples"] = force_samples_update(delta, sample_weight(config, params, terms), reading, ref.f, a)
     if state.f_measured:  # the sensor samples this step's force; the controller sees it next step
-        a = jnp.exp(-params.force_bandwidth * dt) if config.force_sensor == "lowpass" else 0.0
         nxt["f_measured"] = (a * state.f_measured[0] + (1.0 - a) * loop.f,)
         if state.f_ref_sensed:  # and its model samples this step's reference the same way
             nxt["f_ref_sensed"] = (a * state.f_ref_sensed[0] + (1.0 - a) * ref.f,)
     nxt["x"] = rk4_step(params.plant, x, (loop.tau_applied[0] + d0, loop.tau_applied[1] + d1), dt)
 
     candidate = state._replace(**nxt)
-    finite = _all_finite((candidate.x, candidate.z, candidate.model_x, candidate.f_measured, candidate.force_integral,
+    finite = _all_finite((candidate.x, candidate.z, candidate.model_x, candidate.f_measured, candidate.force_integral, candidate.force_samples,
                           candidate.smith_correction, candidate.mpc,
                           loop.f, loop.tau_cmd, u))  # fmt: skip
     bad = ~finite | (jnp.abs(candidate.x[0]) > THETA1_LIMIT) | (jnp.abs(candidate.x[1]) > DTHETA1_LIMIT)

@@ -25,7 +25,8 @@ _DELAY_FIELDS = {"measurement": "sensor_delay", "predictor": "predictor_delay", 
 _LINE_OF = {"sensor": "measurement", "predictor": "predictor", "control": "control"}
 # The LoopState fields that are states of the linear model (the delay lines are channels; the
 # divergence flags are constant about an equilibrium, as is f_ref_sensed, the force reference's
-# filter, which no state drives; rhmpc's plan is refused).
+# filter, which no state drives, and force_samples, zero in the regular set, where the samples'
+# weight is 1 and flat; rhmpc's plan is refused).
 _STATE_FIELDS = ("x", "z", "sensor", "predictor_sensor", "model_x", "f_measured", "force_integral", "smith_correction")
 _STATE_NAMES = {"x": ("θ1", "θ̇1"), "sensor": ("y", "ẏ"), "predictor_sensor": ("ŷ", "ŷ'"), "model_x": ("θ̂1", "θ̂̇1"),
                 "f_measured": ("f_m",), "force_integral": ("ξ",), "smith_correction": ("c_f",)}  # fmt: skip

@@ -59,7 +59,7 @@ def _paper_structure(options, force_sensor: str, kf: float | None):
     family, under `force_sensor`."""
     from legjax.config import default_params
 
-    paper = dataclasses.replace(options, order=None, z0_mode="absolute", force_law="proportional", force_reference="direct",
+    paper = dataclasses.replace(options, order=None, z0_mode="absolute", force_law="proportional", force_reference="direct", force_samples="all",
                                 force_sensor=force_sensor,
                                 force_bandwidth=options.force_bandwidth if force_sensor == "lowpass" else None)  # fmt: skip
     config, params = paper.setup(options.T)
@@ -71,16 +71,18 @@ def _paper_structure(options, force_sensor: str, kf: float | None):
 
 def smc_variant(options, path: str):
     """(Config, Params) of a tuned smc gains file in the run's family and force sensing, its force
-    law the one its K_i implies, its force reference the file's."""
+    law the one its K_i implies, its force reference and force samples the file's."""
     from legjax.gains import gains_from_dict
     from legjax.io import load_gains_file, load_gains_structure
 
     values = load_gains_file(path, "smc")
     law = "integral" if float(values.get("Ki", 0.0)) != 0.0 else "proportional"
-    reference = load_gains_structure(path).get("force_reference", "direct")
+    structure = load_gains_structure(path)
+    reference = structure.get("force_reference", "direct")
+    samples = structure.get("force_samples", "all") if law == "integral" else "all"
     # Equal budgets: the run's torque limit (sp saturates by default) and force sensing.
     smc = dataclasses.replace(options, scheme="smc", order=None, predictor="oracle", delay=None, z0_mode="absolute", force_law=law,
-                              force_reference=reference, smith_filter=False, saturation=options.effective_saturation)  # fmt: skip
+                              force_reference=reference, force_samples=samples, smith_filter=False, saturation=options.effective_saturation)  # fmt: skip
     config, params = smc.setup(options.T)
     return config, params._replace(gains=gains_from_dict("smc", values))
 
