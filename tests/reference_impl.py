@@ -156,6 +156,8 @@ def simulate(scheme, d_seq, dt=1e-3, gains=None, saturate=False, limit=200.0, de
     copy = f_m  # force_samples 'regular': the reading with the samples near sin θ1 = 0 replaced
     if force_law == "integral" and (scheme != "smc" or force_sensor == "ideal"):
         raise NotImplementedError("the reference's integral force law is smc's under a sampled force sensor")
+    if force_samples == "regular" and force_law != "integral":
+        raise NotImplementedError("the reference's force samples 'regular' are the integral law's")
     a_f = 0.0 if force_sensor == "delay" else math.exp(-force_bandwidth * dt)
     c = np.array([5.0, 1.0, 3.0, 5.0])
     out = {key: [] for key in ("theta1", "dtheta1", "f", "tau", "tau_applied", "measurement")}

@@ -10,6 +10,8 @@ and on the realistic scenario where feeding back every sample commanded 3·10⁵
 sample 172, with the gains shipped before the option existed).
 """
 
+import json
+
 import jax
 import numpy as np
 import pytest
@@ -17,26 +19,31 @@ import reference_impl as ref
 
 import legjax
 from legjax.checks import InputError
+from legjax.noise import realistic_noise
 
 GAINS = {**legjax.gains_to_dict(legjax.table2_gains("smc")), "Kf": 5.0, "Ki": 300.0}
-SENSED = {"force_sensor": "lowpass", "force_law": "integral", "gains": GAINS}
+# The one-step delay sensor (a = 0: c = v·m̃ + (1 − v)·f_d) below its bound K_f < 1 + K_i dt/2 (docs/model.md).
+DELAY_GAINS = {**GAINS, "Kf": 0.5}
 
 
-def _rollout(T, force_samples, **options):
-    config, params = legjax.configure("smc", disturbance="uniform", T=T, force_samples=force_samples, **SENSED, **options)
+def _rollout(T, force_samples, force_sensor="lowpass", **options):
+    gains = GAINS if force_sensor == "lowpass" else DELAY_GAINS
+    config, params = legjax.configure("smc", disturbance="uniform", T=T, force_samples=force_samples, force_sensor=force_sensor,
+                                      force_law="integral", gains=gains, **options)  # fmt: skip
     return legjax.rollout(config, params, jax.random.PRNGKey(7)), config, params
 
 
 def _reference(traj, config, params, force_samples):
     gains = {k: (np.asarray(v).tolist() if np.ndim(v) else float(v)) for k, v in legjax.gains_to_dict(params.gains).items()}
     return ref.simulate("smc", np.asarray(traj.d), dt=config.dt, gains=gains, saturate=config.saturation,
-                        limit=float(params.torque_limit), force_sensor="lowpass", force_bandwidth=float(params.force_bandwidth),
+                        limit=float(params.torque_limit), force_sensor=config.force_sensor, force_bandwidth=float(params.force_bandwidth),
                         force_law="integral", s_min=config.s_min, force_samples=force_samples)  # fmt: skip
 
 
-def test_regular_samples_match_the_numpy_reference_across_the_singularity():
+@pytest.mark.parametrize("force_sensor", ["lowpass", "delay"])
+def test_regular_samples_match_the_numpy_reference_across_the_singularity(force_sensor):
     # θ1d = 0.5 + 0.8 sin t passes θ1 = 0 at t ≈ 3.82 s: the copy replaces the samples taken there.
-    traj, config, params = _rollout(4.5, "regular")
+    traj, config, params = _rollout(4.5, "regular", force_sensor)
     expected, everything = _reference(traj, config, params, "regular"), _reference(traj, config, params, "all")
     assert not bool(traj.diverged)
     theta1 = np.asarray(traj.theta[:, 0])
@@ -51,11 +58,21 @@ def test_regular_samples_match_the_numpy_reference_across_the_singularity():
 
 
 def test_regular_samples_are_all_samples_inside_the_regular_set():
-    # Over 3 s the reference keeps θ1 ≥ 0.6 rad: the copy is the reading, and the run is the same bit for bit.
-    (regular, config, _), (every, _, _) = _rollout(3.0, "regular"), _rollout(3.0, "all")
+    """Over 3 s the leg stays far from sin θ1 = 0: the copy is the reading (δ ≡ 0), with every
+    sensor's noise on (the force noise enters the reading once). The two Configs compile to two
+    programs: at the users' XLA settings they agree bit for bit, at the suite's (tests/conftest.py)
+    to the last bits."""
+    def noisy(force_samples):
+        config, params = legjax.configure("smc", disturbance="uniform", T=3.0, force_samples=force_samples, force_sensor="lowpass",
+                                          force_law="integral", gains=GAINS, sensor_errors=True)  # fmt: skip
+        params = params._replace(noise=realistic_noise())
+        return legjax.rollout(config, params, jax.random.PRNGKey(7)), config
+
+    (regular, config), (every, _) = noisy("regular"), noisy("all")
     assert np.min(np.abs(np.sin(np.asarray(regular.theta[:, 0])))) > config.s_min
     for name in ("theta", "dtheta", "f", "tau", "tau_applied"):
-        np.testing.assert_array_equal(np.asarray(getattr(regular, name)), np.asarray(getattr(every, name)), err_msg=name)
+        np.testing.assert_allclose(np.asarray(getattr(regular, name)), np.asarray(getattr(every, name)), rtol=1e-12, atol=1e-12,
+                                   err_msg=name)  # fmt: skip
 
 
 # The shipped sp gains of commit 464e97f (tuned feeding back every sample) and the key of mc seed
@@ -86,6 +103,21 @@ def test_regular_samples_keep_the_commands_bounded_on_the_realistic_scenario_tha
     assert np.max(np.abs(np.asarray(every.tau))) > 1e5  # every sample fed back: the study's 3.08e5 N·m
     assert np.max(np.abs(np.asarray(regular.f))) > 1e4  # the spike is in the world, the leg's own force,
     assert np.max(np.abs(np.asarray(regular.tau))) < 1e3  # and no longer in the commands
+
+
+def test_a_gains_files_structure_and_the_tuners_defaults_carry_the_choice(tmp_path):
+    from legjax.tuning.options import TuneOptions
+
+    path = tmp_path / "gains.json"
+    path.write_text(json.dumps({"scheme": "smc", "gains": GAINS, "structure": {"force_law": "integral", "force_samples": "regular"}}))
+    config, _ = legjax.configure("smc", force_sensor="lowpass", gains=str(path))
+    assert (config.force_law, config.force_samples) == ("integral", "regular")
+    config, _ = legjax.configure("smc", force_sensor="lowpass", gains=str(path), force_samples="all")  # told otherwise
+    assert config.force_samples == "all"
+    assert TuneOptions.recommended("sp").force_samples == "regular"
+    # The paper's law takes every sample unless told otherwise (the recommended 'regular' is the integral law's).
+    assert TuneOptions.recommended("sp", force_law="proportional").force_samples == "all"
+    assert TuneOptions.recommended("sp", force_law="proportional", force_samples="regular").force_samples == "regular"
 
 
 def test_regular_samples_need_the_integral_force_law():

@@ -89,11 +89,12 @@ class Config:
       docs/model.md). The feedforward f_d is unchanged. With the ideal sensor the model is the
       identity and 'matched' is 'direct'. Schemes with an SMC only.
     force_samples: which of the sampled force sensor's samples the integral law feeds back: 'all'
-      (every one) or 'regular': a sample taken where the force is unobservable (the regular-set
-      weight w < 1 at its instant) is replaced, in the controller's copy of the reading, by the
-      force reference through the sensor's model, so that the rigid model's 1/sin θ1 spike near the
-      singularity does not linger in a lowpass reading after the gate w reopens
-      (`inner_loop.force_samples_update`, docs/model.md). force_law='integral' only; with the
+      (every one) or 'regular': a share 1 − v of each sample is replaced, in the controller's copy
+      of the reading, by the force reference through the sensor's model, v the smooth regular-set
+      weight of θ1 at the sample's instant with s_min halved (0 below |sin θ1| = s_min/4, 1 beyond
+      3·s_min/4: the samples taken while the feedback's gate is shut), so that the rigid model's
+      1/sin θ1 spike near the singularity does not linger in a lowpass reading after the gate
+      reopens (`inner_loop.cleaned_reading`, docs/model.md). force_law='integral' only; with the
       ideal sensor (no memory) 'regular' is 'all'.
     smith_filter: the filtered Smith predictor (sp only): the correction y − ŷ(t − D') passes a
       first-order lowpass of time constant `gains.Tf` before it reaches the LESO

@@ -85,15 +85,16 @@ def force_sensor_pole(config: Config, params: Params):
 
 def cleaned_reading(force_samples, reading, a):
     """Config.force_samples 'regular': the controller's copy c_k = m̃_k + δ_k of the force reading
-    m̃_k, in which every sample taken outside the regular set is replaced by the force reference.
+    m̃_k, in which a share q_k = 1 − v_k of each sample is replaced by the force reference, v_k the
+    sample's weight (`sample_weight`: 0 near sin θ1 = 0, where the feedback's gate is shut).
 
     The sensor is m_{k+1} = a·m_k + (1 − a)·f_k, so (1 − a)·f_k = m̃_{k+1} − a·m̃_k (up to the
-    reading's noise), and the copy that takes w_k·f_k + q_k·f_d,k, q_k = 1 − w_k, in place of f_k is
-    c_{k+1} = a·c_k + w_k·(m̃_{k+1} − a·m̃_k) + q_k·(1 − a)·f_d,k (w_k: `sample_weight`), or, with δ = c − m̃,
+    reading's noise), and the copy that takes v_k·f_k + q_k·f_d,k in place of f_k is
+    c_{k+1} = a·c_k + v_k·(m̃_{k+1} − a·m̃_k) + q_k·(1 − a)·f_d,k, or, with δ = c − m̃,
 
       δ_{k+1} = a·δ_k + P_k − q_k·m̃_{k+1},   P_k = q_k·(a·m̃_k + (1 − a)·f_d,k)
 
-    (`force_samples_update`): causal, and δ ≡ 0 bit for bit while w ≡ 1, so that a run that never
+    (`force_samples_update`): causal, and δ ≡ 0 bit for bit while v ≡ 1, so that a run that never
     leaves the regular set feeds back m̃ itself. force_samples is (δ_{k−1}, P_{k−1}, q_{k−1}).
     Returns (c_k, δ_k)."""
     delta_prev, p_prev, q_prev = force_samples
@@ -102,7 +103,7 @@ def cleaned_reading(force_samples, reading, a):
 
 
 def sample_weight(config: Config, params: Params, terms) -> jax.Array:
-    """w_k of `cleaned_reading`: whether the force sample the sensor takes at this step is kept (1)
+    """v_k of `cleaned_reading`: whether the force sample the sensor takes at this step is kept (1)
     or replaced (0): the smooth regular-set weight with s_min halved, 0 for |sin θ1| < s_min/4 and 1
     beyond 3·s_min/4, centred where the feedback's own weight (`force_weight`) starts to open. The
     samples taken while that gate is shut are the ones replaced; the gate's own band (s_min) would
@@ -111,8 +112,8 @@ def sample_weight(config: Config, params: Params, terms) -> jax.Array:
     return smoothstep_regular(jnp.abs(terms.J[1]) / params.nominal.l, 0.5 * config.s_min)
 
 
-def force_samples_update(delta, w, reading, f_ref, a):
-    """(δ_k, P_k, q_k) of `cleaned_reading` for the next step: w is `sample_weight` of this step,
+def force_samples_update(delta, v, reading, f_ref, a):
+    """(δ_k, P_k, q_k) of `cleaned_reading` for the next step: v is `sample_weight` of this step,
     the weight of the force sample the sensor takes now and the controller reads at k + 1."""
-    q = 1.0 - w
+    q = 1.0 - v
     return (delta, q * (a * reading + (1.0 - a) * f_ref), q)

@@ -206,7 +206,10 @@ class TuneOptions:
     def recommended(cls, scheme: str, **overrides) -> "TuneOptions":
         """The command line's defaults: these options with the scheme's RECOMMENDED values, then
         `overrides` (None values count as not given)."""
-        values = {**RECOMMENDED.get(scheme, {}), **{k: v for k, v in overrides.items() if v is not None}}
+        given = {k: v for k, v in overrides.items() if v is not None}
+        values = {**RECOMMENDED.get(scheme, {}), **given}
+        if values.get("force_law", "proportional") != "integral" and "force_samples" not in given:
+            values.pop("force_samples", None)  # the recommended 'regular' is the integral law's (Config.force_samples)
         return cls(scheme, **values)
 
     @property
