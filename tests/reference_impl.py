@@ -134,7 +134,7 @@ class History:
 
 def simulate(scheme, d_seq, dt=1e-3, gains=None, saturate=False, limit=200.0, delay=0.0, sensor=False,
              predictor="oracle", leso="zoh", order=None, p_true=P, control_delay=0.0, force_sensor="ideal",
-             force_bandwidth=200.0, force_reference="direct", force_law="proportional", s_min=0.05, force_samples="all"):  # fmt: skip
+             force_bandwidth=200.0, force_reference="direct", force_law="proportional", s_min=0.05, force_samples="all", command_scaling=False):  # fmt: skip
     """Closed loop on t_k = k·dt for len(d_seq) samples; returns a dict of arrays.
 
     force_sensor 'delay' or 'lowpass': the controller feeds back f_m, the sensor's output, which
@@ -147,7 +147,8 @@ def simulate(scheme, d_seq, dt=1e-3, gains=None, saturate=False, limit=200.0, de
     smoothstep of |sin θ1| over [s_min/2, 3 s_min/2]. force_samples 'regular' (integral law only):
     the controller feeds back its copy c of the reading, in which the force of each step is weighed
     by v, the smoothstep over [s_min/4, 3 s_min/4], and its share 1 − v replaced by f_d:
-    c⁺ = a·c + v·(f_m⁺ − a·f_m) + (1 − v)(1 − a)·f_d, c(0) = f_m(0)."""
+    c⁺ = a·c + v·(f_m⁺ − a·f_m) + (1 − v)(1 − a)·f_d, c(0) = f_m(0). command_scaling (a sampled
+    sensor, saturate): the command is multiplied by min(1, limit / max_j |τ_j|) before the clip."""
     n = len(d_seq)
     x = np.array([1.5, 0.0])
     f_m = 50.0  # f_d(0)
@@ -237,7 +238,8 @@ def simulate(scheme, d_seq, dt=1e-3, gains=None, saturate=False, limit=200.0, de
             elif force_reference == "matched" and scheme != "mpc":  # τ_a = τ0 + J (f_d + K_f f̄_d) instead of τ0 + J (1 + K_f) f_d
                 tau_a = tau_a + gains["Kf"] * leg_matrices(x[0], x[1])[5] * (f_bar - f_d)
             tau = tau_a + tau_b * fed
-            tau_app = np.clip(tau, -limit, limit) if saturate else tau
+            sent = tau * min(1.0, limit / np.max(np.abs(tau))) if (saturate and command_scaling) else tau
+            tau_app = np.clip(sent, -limit, limit) if saturate else tau
             f = accel_and_force(x, tau_app + d, p_true)[1]
             f_next = a_f * f_m + (1.0 - a_f) * f
             if force_samples == "regular":

@@ -125,3 +125,56 @@ def test_regular_samples_need_the_integral_force_law():
         legjax.configure("smc", force_sensor="lowpass", force_samples="regular")
     with pytest.raises(InputError, match="force_samples"):
         legjax.configure("smc", force_sensor="lowpass", force_law="integral", force_samples="some")
+
+
+# Config.command_scaling: the controller scales its command to the torque limit, keeping its
+# direction, instead of leaving each joint to the motors' clip (docs/model.md, "Scaling the command
+# to the torque limit").
+
+
+def test_the_scaled_command_matches_the_numpy_reference_under_a_low_torque_limit():
+    traj, config, params = _rollout(3.0, "all", saturation=30.0, command_scaling=True)
+    expected = ref.simulate("smc", np.asarray(traj.d), dt=config.dt, gains=GAINS, saturate=True, limit=30.0, force_sensor="lowpass",
+                            force_bandwidth=float(params.force_bandwidth), force_law="integral", s_min=config.s_min,
+                            command_scaling=True)  # fmt: skip
+    clipped = ref.simulate("smc", np.asarray(traj.d), dt=config.dt, gains=GAINS, saturate=True, limit=30.0, force_sensor="lowpass",
+                           force_bandwidth=float(params.force_bandwidth), force_law="integral", s_min=config.s_min)  # fmt: skip
+    assert not bool(traj.diverged)
+    applied, commanded = np.asarray(traj.tau_applied), np.asarray(traj.tau)
+    np.testing.assert_allclose(np.asarray(traj.theta[:, 0]), expected["theta1"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(applied, expected["tau_applied"], rtol=1e-9, atol=1e-6)
+    # Saturated steps keep the command's direction (the clip of each joint alone would not) ...
+    saturated = np.max(np.abs(commanded), axis=1) > 30.0
+    assert saturated.sum() > 10
+    np.testing.assert_allclose(applied[saturated] * np.max(np.abs(commanded[saturated]), axis=1, keepdims=True),
+                               30.0 * commanded[saturated], rtol=1e-12, atol=1e-9)  # fmt: skip
+    # ... and the run is not the clipped one.
+    assert np.max(np.abs(clipped["tau_applied"] - expected["tau_applied"])) > 1.0
+
+
+def test_the_scaled_command_stops_the_chatter_of_the_lightest_corner_plant():
+    """The sp gains of commit 404a256 on the corner plant p = (0.8, 0.8, 1.2, 1.2, 1.2)·p0, true delay
+    0.8·D' (MODEL.md §9's corner set, the lightest reduced inertia): with the motors' clip alone the
+    loop chatters at the sample rate from the start (2.3e3 N·m commanded at 26 ms); scaled, the
+    largest command is the first step's."""
+    from legjax import scenarios
+
+    gains = {
+        "omega_o": 9.633249274235515, "omega_c": 5.105021316439823, "b0": 10.251723803162633,
+        "z0": [-0.08144636668609224, -0.40144419209370197, 0.08570984365351599], "Kp": [69.86915944608766, 49.944832495995286],
+        "Kf": 6.341048517375723, "Delta": 3.5591713639754397, "k_ff": 0.3810489948232829, "k_pv": 0.21440864494607886,
+        "Ki": 3190.3319860048655, "Tf": 10.296110711882443, "k_rf": 0.34153290759338145,
+    }  # fmt: skip
+    knobs = jax.tree_util.tree_map(lambda v: v[14], scenarios.corner_knobs())
+    assert np.asarray(knobs.plant_factors).tolist() == [0.8, 0.8, 1.2, 1.2, 1.2] and float(knobs.delay_factor) == 0.8
+
+    def peak(command_scaling):
+        config, params = legjax.configure("sp", T=2.5, scenario="paper", gains=gains, predictor="model", order=2, z0_mode="bumpless",
+                                          force_law="integral", force_reference="matched", force_samples="regular", smith_filter=True,
+                                          force_sensor="lowpass", max_delay=2.4, command_scaling=command_scaling)  # fmt: skip
+        traj = legjax.rollout(config, scenarios.apply(params, knobs, None), jax.random.PRNGKey(0))
+        return float(np.max(np.abs(np.asarray(traj.tau))))
+
+    clipped, scaled = peak(False), peak(True)
+    assert clipped > 2e3  # the chatter
+    assert scaled < 400.0  # the start-up's first commands (325 N·m at 1 ms), nothing after

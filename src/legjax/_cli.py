@@ -176,6 +176,13 @@ def add_scenario_arguments(parser, defaults: str = "") -> None:
                         help="SMC force law: proportional (Eq. 19, the default) or integral (adds K_i of the gains)")
     add_force_reference_argument(parser, "the gains file's, else direct")
     add_force_samples_argument(parser, "the gains file's, else all")
+    add_command_scaling_argument(parser, "the gains file's, else off")
+
+
+def add_command_scaling_argument(parser, default_text: str) -> None:
+    parser.add_argument("--command-scaling", default=None, choices=("on", "off"),
+                        help="under a sampled force sensor and the torque limit: scale the joint-torque command to the limit, keeping its "
+                             f"direction, instead of leaving each joint to the motors' clip (docs/model.md); default {default_text}")  # fmt: skip
 
 
 def add_force_samples_argument(parser, default_text: str) -> None:
@@ -214,4 +221,6 @@ def scenario_options(args):
               if getattr(args, name, None) is not None}
     if args.smith_filter is not None:
         fields["smith_filter"] = args.smith_filter == "on"
+    if getattr(args, "command_scaling", None) is not None:
+        fields["command_scaling"] = args.command_scaling == "on"
     return fam, fields

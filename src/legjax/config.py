@@ -96,6 +96,14 @@ class Config:
       1/sin θ1 spike near the singularity does not linger in a lowpass reading after the gate
       reopens (`inner_loop.cleaned_reading`, docs/model.md). force_law='integral' only; with the
       ideal sensor (no memory) 'regular' is 'all'.
+    command_scaling: the controller scales its joint-torque command by s = min(1, τ_max / max_j
+      |τ_j|) before the motors, keeping its direction, so that their clip of each joint on its own
+      (which lets part of the force term Jᵀ f†, otherwise off the leg's motion, move the leg) never
+      acts (`force_loop.sampled_force_loop`, docs/model.md); False (the paper's): the clip alone.
+      Acts under a sampled force sensor with the torque limit on; with the ideal sensor (whose loop
+      is solved over the clip's patterns) or without the limit it does nothing, so that a gains
+      file tuned with it replays there unchanged. The torque metrics report the command before the
+      scaling.
     smith_filter: the filtered Smith predictor (sp only): the correction y − ŷ(t − D') passes a
       first-order lowpass of time constant `gains.Tf` before it reaches the LESO
       (`controllers.smith_predictor.filtered_correction`); False (the paper's): none.
@@ -141,6 +149,7 @@ class Config:
     force_law: str = "proportional"
     force_reference: str = "direct"
     force_samples: str = "all"
+    command_scaling: bool = False
     outer_feedback: str = "on"
     z0_mode: str = "absolute"
     smith_filter: bool = False
@@ -160,7 +169,7 @@ class Config:
         one_of("force_reference", self.force_reference, FORCE_REFERENCES)
         one_of("force_samples", self.force_samples, FORCE_SAMPLES)
         one_of("delay_adjoint", self.delay_adjoint, DELAY_ADJOINTS)
-        for name in ("sensor_errors", "load_step", "smith_filter", "sensor_delay_varies"):
+        for name in ("sensor_errors", "load_step", "smith_filter", "sensor_delay_varies", "command_scaling"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise InputError(f"{name}={getattr(self, name)!r} must be True or False")
         if self.force_law != "proportional" and self.scheme in ("mpc", "rhmpc"):

@@ -113,13 +113,24 @@ def sampled_force_loop(
     torque_limit: jax.Array,
     saturate: bool,
     f_measured: jax.Array,
+    scale: bool = False,
 ) -> ForceLoopSolution:
     """The loop with a sampled force sensor: the controller feeds back `f_measured` (a value of an
     earlier step), so the command τ_a + τ_b f_measured is explicit and the force it causes follows
-    from Eqs. (8)-(10) directly, with no algebraic loop (docs/model.md, 'Force sensing')."""
+    from Eqs. (8)-(10) directly, with no algebraic loop (docs/model.md, 'Force sensing').
+
+    scale (Config.command_scaling, with saturate): the controller sends its command scaled by
+    s = min(1, τ_max / max_j |τ_j|), keeping its direction, so that the motors' clip of each joint
+    on its own never acts. The returned `tau` is the command before the scaling (the control
+    law's demand, which the torque metrics report)."""
     n, jjt, load = _force_equation(terms, dtheta1, d)
     tau = tuple(tau_a[j] + tau_b[j] * f_measured for j in range(2))
-    applied = tuple(jnp.clip(tau[j], -torque_limit, torque_limit) for j in range(2)) if saturate else tau
+    if saturate and scale:
+        s = jnp.minimum(1.0, torque_limit / jnp.maximum(jnp.maximum(jnp.abs(tau[0]), jnp.abs(tau[1])), torque_limit))
+        sent = tuple(s * tau[j] for j in range(2))
+    else:
+        sent = tau
+    applied = tuple(jnp.clip(sent[j], -torque_limit, torque_limit) for j in range(2)) if saturate else tau
     f = _safe_divide(n[0] * (applied[0] + load[0]) + n[1] * (applied[1] + load[1]), jjt)
     return ForceLoopSolution(f, tau, applied)
 

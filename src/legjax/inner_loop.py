@@ -56,7 +56,8 @@ def inner_loop(config: Config, params: Params, plant, x, ref, u, d, f_measured=(
                                   f_compared=f_compared)  # fmt: skip
     if f_measured:
         fed_back = f_measured[0] if force_noise is None else f_measured[0] + force_noise
-        loop = sampled_force_loop(reduced_terms(plant, x), x[1], tau_a, tau_b, d, params.torque_limit, config.saturation, fed_back)
+        loop = sampled_force_loop(reduced_terms(plant, x), x[1], tau_a, tau_b, d, params.torque_limit, config.saturation, fed_back,
+                                  config.command_scaling)  # fmt: skip
         return loop, fed_back, terms
     if force_noise is not None:  # τ = τ_a + τ_b (f + ν): the noise moves the affine part only
         tau_a = tuple(tau_a[j] + tau_b[j] * force_noise for j in range(2))

@@ -59,7 +59,7 @@ def _paper_structure(options, force_sensor: str, kf: float | None):
     family, under `force_sensor`."""
     from legjax.config import default_params
 
-    paper = dataclasses.replace(options, order=None, z0_mode="absolute", force_law="proportional", force_reference="direct", force_samples="all",
+    paper = dataclasses.replace(options, order=None, z0_mode="absolute", force_law="proportional", force_reference="direct", force_samples="all", command_scaling=False,
                                 force_sensor=force_sensor,
                                 force_bandwidth=options.force_bandwidth if force_sensor == "lowpass" else None)  # fmt: skip
     config, params = paper.setup(options.T)
@@ -80,9 +80,10 @@ def smc_variant(options, path: str):
     structure = load_gains_structure(path)
     reference = structure.get("force_reference", "direct")
     samples = structure.get("force_samples", "all") if law == "integral" else "all"
+    scaling = bool(structure.get("command_scaling", False))
     # Equal budgets: the run's torque limit (sp saturates by default) and force sensing.
     smc = dataclasses.replace(options, scheme="smc", order=None, predictor="oracle", delay=None, z0_mode="absolute", force_law=law,
-                              force_reference=reference, force_samples=samples, smith_filter=False, saturation=options.effective_saturation)  # fmt: skip
+                              force_reference=reference, force_samples=samples, command_scaling=scaling, smith_filter=False, saturation=options.effective_saturation)  # fmt: skip
     config, params = smc.setup(options.T)
     return config, params._replace(gains=gains_from_dict("smc", values))
 
