@@ -155,7 +155,7 @@ def test_the_scaled_command_matches_the_numpy_reference_under_a_low_torque_limit
 def test_the_scaled_command_stops_the_chatter_of_the_lightest_corner_plant():
     """The sp gains of commit 404a256 on the corner plant p = (0.8, 0.8, 1.2, 1.2, 1.2)·p0, true delay
     0.8·D' (MODEL.md §9's corner set, the lightest reduced inertia): with the motors' clip alone the
-    loop chatters at the sample rate from the start (2.3e3 N·m commanded at 26 ms); scaled, the
+    loop chatters at the sample rate from the start (2.7e3 N·m commanded over 2.5 s); scaled, the
     largest command is the first step's."""
     from legjax import scenarios
 
@@ -178,3 +178,24 @@ def test_the_scaled_command_stops_the_chatter_of_the_lightest_corner_plant():
     clipped, scaled = peak(False), peak(True)
     assert clipped > 2e3  # the chatter
     assert scaled < 400.0  # the start-up's first commands (325 N·m at 1 ms), nothing after
+
+
+def test_the_command_scaling_reaches_every_command_from_a_gains_file_and_its_flag(tmp_path):
+    from legjax import mc_args, tune_args
+
+    path = tmp_path / "gains.json"
+    structure = {"force_law": "integral", "force_samples": "regular", "command_scaling": True}
+    path.write_text(json.dumps({"scheme": "smc", "gains": GAINS, "structure": structure}))
+    config, _ = legjax.configure("smc", force_sensor="lowpass", gains=str(path))
+    assert config.command_scaling is True
+    # mc records the file's structure as its flags' "on"/"off" and builds the study's Config from them.
+    args = mc_args.parser().parse_args(["--scheme", "smc", "--gains", str(path), "--force-sensor", "lowpass", "--n", "2"])
+    study = mc_args.study_of(args)
+    assert args.command_scaling == "on" and study.config.command_scaling is True
+    args = mc_args.parser().parse_args(["--scheme", "smc", "--gains", str(path), "--force-sensor", "lowpass", "--n", "2",
+                                        "--command-scaling", "off"])  # fmt: skip
+    assert mc_args.study_of(args).config.command_scaling is False
+    options = tune_args.options_from_args(tune_args.parser().parse_args(["--scheme", "sp"]))
+    assert options.command_scaling is True and options.setup(1.0)[0].command_scaling is True
+    options = tune_args.options_from_args(tune_args.parser().parse_args(["--scheme", "sp", "--command-scaling", "off"]))
+    assert options.command_scaling is False

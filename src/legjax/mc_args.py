@@ -77,7 +77,7 @@ STUDY_OPTIONS = ("scheme", "n", "seed", "disturbance", "mismatch", "delay", "pre
 # Options recorded in study.json since a later change, each with the value a study.json without it stands for: the
 # scenario options (none: a study without a scenario), --predictor-delay since the margins (none: D' = D),
 # --force-reference and rhmpc's --offset-free since theirs (none: direct, not offset-free), --force-samples
-# since its (none: all).
+# and --command-scaling since theirs (none: all, off).
 SCENARIO_OPTIONS = {"scenario": None, "knob": [], "outer_feedback": None, "z0_mode": None, "force_law": None, "force_reference": None, "force_samples": None, "command_scaling": None, "offset_free": None, "corners": False,
                      "delay_mismatch": None, "predictor_delay": None}  # fmt: skip
 
