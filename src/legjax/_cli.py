@@ -177,6 +177,13 @@ def add_scenario_arguments(parser, defaults: str = "") -> None:
     add_force_reference_argument(parser, "the gains file's, else direct")
     add_force_samples_argument(parser, "the gains file's, else all")
     add_command_scaling_argument(parser, "the gains file's, else off")
+    add_force_decoupling_argument(parser, "the gains file's, else off")
+
+
+def add_force_decoupling_argument(parser, default_text: str) -> None:
+    parser.add_argument("--force-decoupling", default=None, choices=("on", "off"),
+                        help="SMC: take out of the force command the force that its motion terms (K_p L r1) cause in the "
+                             f"controller's model, as hybrid force/position control decouples them (docs/model.md); default {default_text}")  # fmt: skip
 
 
 def add_command_scaling_argument(parser, default_text: str) -> None:
@@ -223,4 +230,6 @@ def scenario_options(args):
         fields["smith_filter"] = args.smith_filter == "on"
     if getattr(args, "command_scaling", None) is not None:
         fields["command_scaling"] = args.command_scaling == "on"
+    if getattr(args, "force_decoupling", None) is not None:
+        fields["force_decoupling"] = args.force_decoupling == "on"
     return fam, fields

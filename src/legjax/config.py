@@ -104,6 +104,15 @@ class Config:
       is solved over the clip's patterns) or without the limit it does nothing, so that a gains
       file tuned with it replays there unchanged. The torque metrics report the command before the
       scaling.
+    force_decoupling: the SMC takes out of its force command the force that its own motion terms
+      cause in the controller's model: f† −= w·n·(K_p L r1 + C L Δ e1)/(J Jᵀ), n = J (I − M L Lᵀ /
+      LᵀML) the force row of Eqs. (5), (8), w the regular-set weight of `inner_loop.force_weight`
+      (0 near sin θ1 = 0, where n/(J Jᵀ) grows as 1/sin θ1). Eq. (19)'s M L θ̈r, C L θ̇1 and G cause no
+      force in the model (n·M L = 0) or cancel the load, but K_p L r1 and the Coriolis part of Δ e1
+      do: without it the force error at the start-up is the position error's K_p L r1 through n,
+      which K_f (bounded near 10 under a sampled sensor) corrects only by 1/(1 + K_f)
+      (`legjax.controllers.smc`, docs/model.md). False (the paper's): Eq. (19) as written. Schemes
+      with an SMC only.
     smith_filter: the filtered Smith predictor (sp only): the correction y − ŷ(t − D') passes a
       first-order lowpass of time constant `gains.Tf` before it reaches the LESO
       (`controllers.smith_predictor.filtered_correction`); False (the paper's): none.
@@ -150,6 +159,7 @@ class Config:
     force_reference: str = "direct"
     force_samples: str = "all"
     command_scaling: bool = False
+    force_decoupling: bool = False
     outer_feedback: str = "on"
     z0_mode: str = "absolute"
     smith_filter: bool = False
@@ -169,13 +179,16 @@ class Config:
         one_of("force_reference", self.force_reference, FORCE_REFERENCES)
         one_of("force_samples", self.force_samples, FORCE_SAMPLES)
         one_of("delay_adjoint", self.delay_adjoint, DELAY_ADJOINTS)
-        for name in ("sensor_errors", "load_step", "smith_filter", "sensor_delay_varies", "command_scaling"):
+        for name in ("sensor_errors", "load_step", "smith_filter", "sensor_delay_varies", "command_scaling",
+                     "force_decoupling"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise InputError(f"{name}={getattr(self, name)!r} must be True or False")
         if self.force_law != "proportional" and self.scheme in ("mpc", "rhmpc"):
             raise InputError(f"force_law={self.force_law!r} applies only to the schemes with an SMC, not {self.scheme!r}")
         if self.force_reference != "direct" and self.scheme in ("mpc", "rhmpc"):
             raise InputError(f"force_reference={self.force_reference!r} applies only to the schemes with an SMC, not {self.scheme!r}")
+        if self.force_decoupling and self.scheme in ("mpc", "rhmpc"):
+            raise InputError(f"force_decoupling=True applies only to the schemes with an SMC, not {self.scheme!r}")
         if self.force_samples != "all" and self.force_law != "integral":
             raise InputError(f"force_samples={self.force_samples!r} needs force_law='integral' (its regular-set weight), "
                              f"not {self.force_law!r}")  # fmt: skip

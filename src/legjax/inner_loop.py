@@ -51,9 +51,10 @@ def inner_loop(config: Config, params: Params, plant, x, ref, u, d, f_measured=(
         tau_a, tau_b = mpc_torque(params.gains, terms, (ref.theta[0], ref.theta[1]), ref.f)
     else:
         gains = params.gains if config.scheme == "smc" else params.gains.smc
-        xi, w = (force_integral[0], force_weight(config, params, terms)) if force_integral else (None, None)
-        tau_a, tau_b = smc_torque(gains, terms, *inner_reference(config, params, ref, u), ref.f, xi, w,
-                                  f_compared=f_compared)  # fmt: skip
+        w = force_weight(config, params, terms) if force_integral or config.force_decoupling else None
+        xi = force_integral[0] if force_integral else None
+        tau_a, tau_b = smc_torque(gains, terms, *inner_reference(config, params, ref, u), ref.f, xi, w if force_integral else None,
+                                  f_compared=f_compared, decoupling_weight=w if config.force_decoupling else None)  # fmt: skip
     if f_measured:
         fed_back = f_measured[0] if force_noise is None else f_measured[0] + force_noise
         loop = sampled_force_loop(reduced_terms(plant, x), x[1], tau_a, tau_b, d, params.torque_limit, config.saturation, fed_back,

@@ -189,7 +189,7 @@ def load_gains_file(path: str | os.PathLike, scheme: str) -> dict:
     return data
 
 
-STRUCTURE_FIELDS = ("z0_mode", "force_law", "force_reference", "force_samples", "command_scaling", "smith_filter")
+STRUCTURE_FIELDS = ("z0_mode", "force_law", "force_reference", "force_samples", "command_scaling", "force_decoupling", "smith_filter")
 
 
 def load_gains_structure(path: str | os.PathLike) -> dict:

@@ -19,6 +19,7 @@ from legjax._cli import (
     add_cache_argument,
     add_force_reference_argument,
     add_command_scaling_argument,
+    add_force_decoupling_argument,
     add_force_samples_argument,
     add_force_sensor_arguments,
     add_saturation_argument,
@@ -56,6 +57,7 @@ def _parser() -> ArgumentParser:
     add_force_reference_argument(p, "the gains file's, else direct")
     add_force_samples_argument(p, "the gains file's, else all")
     add_command_scaling_argument(p, "the gains file's, else off")
+    add_force_decoupling_argument(p, "the gains file's, else off")
     p.add_argument("--smith-filter", default=None, choices=("on", "off"), help="sp: the filtered Smith predictor (default the gains file's)")
     p.add_argument("--order", type=int, default=None, help="LADRC order N (default the gains file's, else Table 2's)")
     p.add_argument("--json", default=None, help="write the margins to this .json")
@@ -78,6 +80,8 @@ def _configure(args):
         fields["smith_filter"] = args.smith_filter == "on"
     if args.command_scaling is not None:
         fields["command_scaling"] = args.command_scaling == "on"
+    if args.force_decoupling is not None:
+        fields["force_decoupling"] = args.force_decoupling == "on"
     # The horizon only bounds the delays configure accepts: the linear model has none.
     longest = max([d for d in (args.delay, args.predictor_delay) if d is not None and math.isfinite(d)], default=0.0)
     return configure(args.scheme, disturbance="none", T=max(30.0, math.ceil(longest) + 1.0), delay=args.delay,
@@ -105,7 +109,7 @@ def report(lin, m, config) -> dict:
         "gain_crossovers": list(m.gain_crossovers),
         "states": list(lin.states),
         "structure": {"order": config.order, "predictor": config.predictor, "force_sensor": config.force_sensor,
-                      "force_law": config.force_law, "force_reference": config.force_reference, "force_samples": config.force_samples, "command_scaling": config.command_scaling, "smith_filter": config.smith_filter, "saturation": config.saturation},
+                      "force_law": config.force_law, "force_reference": config.force_reference, "force_samples": config.force_samples, "command_scaling": config.command_scaling, "force_decoupling": config.force_decoupling, "smith_filter": config.smith_filter, "saturation": config.saturation},
     }  # fmt: skip
     return json_safe(body)
 

@@ -77,8 +77,8 @@ STUDY_OPTIONS = ("scheme", "n", "seed", "disturbance", "mismatch", "delay", "pre
 # Options recorded in study.json since a later change, each with the value a study.json without it stands for: the
 # scenario options (none: a study without a scenario), --predictor-delay since the margins (none: D' = D),
 # --force-reference and rhmpc's --offset-free since theirs (none: direct, not offset-free), --force-samples
-# and --command-scaling since theirs (none: all, off).
-SCENARIO_OPTIONS = {"scenario": None, "knob": [], "outer_feedback": None, "z0_mode": None, "force_law": None, "force_reference": None, "force_samples": None, "command_scaling": None, "offset_free": None, "corners": False,
+# and --command-scaling since theirs (none: all, off), --force-decoupling since its (none: off).
+SCENARIO_OPTIONS = {"scenario": None, "knob": [], "outer_feedback": None, "z0_mode": None, "force_law": None, "force_reference": None, "force_samples": None, "command_scaling": None, "force_decoupling": None, "offset_free": None, "corners": False,
                      "delay_mismatch": None, "predictor_delay": None}  # fmt: skip
 
 
@@ -100,7 +100,7 @@ def study_of(args):
         # otherwise, as `configure` does for a path: study.json then records it beside the values.
         for name, value in load_gains_structure(path).items():
             if getattr(args, name) is None:
-                setattr(args, name, ("on" if value else "off") if name in ("smith_filter", "command_scaling") else value)
+                setattr(args, name, ("on" if value else "off") if name in ("smith_filter", "command_scaling", "force_decoupling") else value)
     fam, fields = scenario_of(args)
     if args.force_sensor is not None:
         fields["force_sensor"] = args.force_sensor

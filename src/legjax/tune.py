@@ -294,7 +294,8 @@ def _inner_stage(tuner, inner, out: Path, say: Say):
     write_json(path, {"scheme": "smc", "gains": gains_to_dict(gains), "structure": {"force_law": inner.config.force_law,
                                                                               "force_reference": inner.config.force_reference,
                                                                               "force_samples": inner.config.force_samples,
-                                                                              "command_scaling": inner.config.command_scaling},
+                                                                              "command_scaling": inner.config.command_scaling,
+                                                                              "force_decoupling": inner.config.force_decoupling},
                       "loss": state.best_loss, "steps_run": state.step, "options": options_to_json(inner.options),
                       "note": f"the inner loop of the {options.scheme} run in {out}, tuned first (--inner-first)"})  # fmt: skip
     say(f"legjax.tune: inner loop tuned in {state.step} steps (loss {state.best_loss:.4g}): "

@@ -53,7 +53,7 @@ def parser() -> ArgumentParser:
                         "forward otherwise, its memory independent of T)")
     p.add_argument("--weights", default=None, help="weights of ISE_θ1, ISE_f, the torque penalty, (optional 4th) the settled ISE_θ1 "
                    "and (optional 5th) the commanded torque's peak beyond the limit (default 0.25,1,1,1,30 for sp, else 1,1,1)")
-    add_scenario_arguments(p, defaults="tune's sp defaults: --scenario realistic --z0-mode bumpless --force-law integral --force-reference matched --force-samples regular --command-scaling on; "
+    add_scenario_arguments(p, defaults="tune's sp defaults: --scenario realistic --z0-mode bumpless --force-law integral --force-reference matched --force-samples regular --command-scaling on --force-decoupling on; "
                                         "--outer-feedback is evaluated as an ablation, not tuned")  # fmt: skip
     p.add_argument("--baseline-smc", default=None, metavar="GAINS.json",
                    help="tuned smc gains to set beside the result in the scenario evaluation (the ablation 'SMC alone')")
@@ -157,6 +157,7 @@ def options_from_args(args):
         knobs=knobs or None, z0_mode=args.z0_mode, force_law=args.force_law,
         force_reference=args.force_reference, force_samples=args.force_samples, baseline_smc=args.baseline_smc,
         command_scaling=None if args.command_scaling is None else args.command_scaling == "on",
+        force_decoupling=None if args.force_decoupling is None else args.force_decoupling == "on",
         smith_filter=None if args.smith_filter is None else args.smith_filter == "on", start=args.start,
         reference_feedforward=None if args.reference_feedforward is None else args.reference_feedforward == "on",
         inner_first=inner_first(args),

@@ -59,7 +59,7 @@ def figure_baseline(options, baseline: str = "Table 2"):
     from legjax.force_loop import KF_MARGIN, sampled_kf_limit
 
     config, params = dataclasses.replace(options, order=None, delay_mismatch=0.0, force_reference="direct", force_samples="all",
-                                         command_scaling=False).setup(options.T)
+                                         command_scaling=False, force_decoupling=False).setup(options.T)
     gains, label = default_params(config).gains, baseline
     limit = sampled_kf_limit(config, params)
     if limit is not None and hasattr(gains, "Kf") and float(gains.Kf) > KF_MARGIN * limit:
@@ -154,7 +154,7 @@ def finish(tuner, state, out: Path, elapsed: float, say: Say) -> int:
         # What the gains mean: `simulate --gains` and `mc --gains` replay the loop with this structure.
         "structure": {"order": tuner.config.order, "z0_mode": tuner.config.z0_mode, "force_law": tuner.config.force_law,
                       "force_reference": tuner.config.force_reference, "force_samples": tuner.config.force_samples,
-                      "command_scaling": tuner.config.command_scaling,
+                      "command_scaling": tuner.config.command_scaling, "force_decoupling": tuner.config.force_decoupling,
                       "smith_filter": tuner.config.smith_filter},
         "baseline_gains": gains_to_dict(tuner.params.gains),
         "tuned": tuner.space.labels,

@@ -60,7 +60,7 @@ def _paper_structure(options, force_sensor: str, kf: float | None):
     from legjax.config import default_params
 
     paper = dataclasses.replace(options, order=None, z0_mode="absolute", force_law="proportional", force_reference="direct", force_samples="all", command_scaling=False,
-                                force_sensor=force_sensor,
+                                force_decoupling=False, force_sensor=force_sensor,
                                 force_bandwidth=options.force_bandwidth if force_sensor == "lowpass" else None)  # fmt: skip
     config, params = paper.setup(options.T)
     gains = default_params(config).gains
@@ -71,7 +71,7 @@ def _paper_structure(options, force_sensor: str, kf: float | None):
 
 def smc_variant(options, path: str):
     """(Config, Params) of a tuned smc gains file in the run's family and force sensing, its force
-    law the one its K_i implies, its force reference and force samples the file's."""
+    law the one its K_i implies, its force reference, samples, scaling and decoupling the file's."""
     from legjax.gains import gains_from_dict
     from legjax.io import load_gains_file, load_gains_structure
 
@@ -81,9 +81,10 @@ def smc_variant(options, path: str):
     reference = structure.get("force_reference", "direct")
     samples = structure.get("force_samples", "all") if law == "integral" else "all"
     scaling = bool(structure.get("command_scaling", False))
+    decoupling = bool(structure.get("force_decoupling", False))
     # Equal budgets: the run's torque limit (sp saturates by default) and force sensing.
     smc = dataclasses.replace(options, scheme="smc", order=None, predictor="oracle", delay=None, z0_mode="absolute", force_law=law,
-                              force_reference=reference, force_samples=samples, command_scaling=scaling, smith_filter=False, saturation=options.effective_saturation)  # fmt: skip
+                              force_reference=reference, force_samples=samples, command_scaling=scaling, force_decoupling=decoupling, smith_filter=False, saturation=options.effective_saturation)  # fmt: skip
     config, params = smc.setup(options.T)
     return config, params._replace(gains=gains_from_dict("smc", values))
 

@@ -58,6 +58,7 @@ class TuneOptions:
     force_reference: str = "direct"  # Config.force_reference: 'matched' compares f_m with f_d through the sensor's model
     force_samples: str = "all"  # Config.force_samples: 'regular' replaces the force samples taken near the singularity
     command_scaling: bool = False  # Config.command_scaling: the torque command scaled to the limit, its direction kept
+    force_decoupling: bool = False  # Config.force_decoupling: the SMC's force command gives up the force of its motion terms
     smith_filter: bool = False  # Config.smith_filter (sp): the filtered Smith predictor, its tunable Tf
     reference_feedforward: bool = False  # tune the LADRC's reference feedforward k_rf (controllers.ladrc.ladrc_control)
     # A cascade (LADRC schemes): tune its SMC inner loop alone first (inner_options), then start from
@@ -276,6 +277,8 @@ class TuneOptions:
             extra["force_samples"] = self.force_samples
         if self.command_scaling:
             extra["command_scaling"] = True
+        if self.force_decoupling:
+            extra["force_decoupling"] = True
         if self.smith_filter:
             extra["smith_filter"] = True
         fam = self.family
@@ -322,7 +325,7 @@ RECOMMENDED: dict[str, dict] = {
     # tracks 2.2x better than 'direct' and takes 42 % off the paper scenario's ISE f. docs/tuning.md,
     # "The realistic world".
     "sp": {"starts": 64, "order": 2, "predictor": "model", "batch": 8, "force_sensor": "lowpass", "scenario": "realistic",
-           "z0_mode": "bumpless", "force_law": "integral", "force_reference": "matched", "force_samples": "regular", "command_scaling": True, "smith_filter": True, "weights": (0.25, 1.0, 1.0, 1.0, 30.0), "test": 256,
+           "z0_mode": "bumpless", "force_law": "integral", "force_reference": "matched", "force_samples": "regular", "command_scaling": True, "force_decoupling": True, "smith_filter": True, "weights": (0.25, 1.0, 1.0, 1.0, 30.0), "test": 256,
            "steps": 50, "short_steps": 35, "patience": 8, "reference_feedforward": True, "inner_first": True,
            # Reverse mode with the delay lines' history adjoint (Objective): 2.6× the loss at T = 30 s
            # against forward mode's 7.5× over the 15 leaves (docs/performance.md).
