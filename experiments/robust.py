@@ -27,7 +27,8 @@ from pathlib import Path
 PAPER_SP = ["--scheme", "sp", "--scenario", "paper", "--predictor", "model", "--order", "2", "--batch", "8", "--test", "16",
             "--steps", "80", "--short-steps", "40", "--patience", "15", "--weights", "1,1,1", "--mismatch", "0.2",
             "--force-sensor", "lowpass", "--z0-mode", "absolute", "--force-law", "proportional", "--smith-filter", "off",
-            "--reference-feedforward", "off", "--inner-first", "off", "--no-conditions", "--quiet"]  # fmt: skip
+            "--reference-feedforward", "off", "--inner-first", "off", "--force-reference", "direct", "--command-scaling", "off",
+            "--force-decoupling", "off", "--no-conditions", "--quiet"]  # fmt: skip
 VARIANTS = {"plain": [], "interval": ["--delay-interval", "1.6:2.4"], "wide": ["--delay-interval", "1.2:2.8"],
             "retune": ["--start", "{out}/plain/gains.json", "--starts", "1", "--delay-interval", "1.6:2.4"]}
 TRUE_DELAYS = (1.2, 1.6, 2.0, 2.4, 2.8)

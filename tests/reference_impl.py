@@ -150,9 +150,9 @@ def simulate(scheme, d_seq, dt=1e-3, gains=None, saturate=False, limit=200.0, de
     by v, the smoothstep over [s_min/4, 3 s_min/4], and its share 1 − v replaced by f_d:
     c⁺ = a·c + v·(f_m⁺ − a·f_m) + (1 − v)(1 − a)·f_d, c(0) = f_m(0). command_scaling (a sampled
     sensor, saturate): the command is multiplied by min(1, limit / max_j |τ_j|) before the clip.
-    force_decoupling (the SMC schemes, not the model predictor): f† gives up w·f_0, f_0 the force
-    that τ0 alone causes on the leg (the KKT solution of `accel_and_force` for τ = τ0, d = 0) and
-    w the integral law's weight."""
+    force_decoupling (the SMC schemes, and the model predictor's SMC): f† gives up w·f_0, f_0 the
+    force that τ0 alone causes on the leg (the KKT solution of `accel_and_force` for τ = τ0, d = 0)
+    and w the integral law's weight."""
     n = len(d_seq)
     x = np.array([1.5, 0.0])
     f_m = 50.0  # f_d(0)
@@ -163,8 +163,13 @@ def simulate(scheme, d_seq, dt=1e-3, gains=None, saturate=False, limit=200.0, de
         raise NotImplementedError("the reference's integral force law is smc's under a sampled force sensor")
     if force_samples == "regular" and force_law != "integral":
         raise NotImplementedError("the reference's force samples 'regular' are the integral law's")
-    if force_decoupling and (scheme == "mpc" or predictor == "model"):
-        raise NotImplementedError("the reference's force decoupling is the SMC's, without the model predictor")
+    if force_decoupling and scheme == "mpc":
+        raise NotImplementedError("the reference's force decoupling is the SMC's")
+
+    def released(x_c, tau0_c):  # force_decoupling: w times the force τ0 alone causes on the model leg
+        J_c = leg_matrices(x_c[0], x_c[1])[5]
+        s = min(max((abs(J_c[1]) / LINK - 0.5 * s_min) / s_min, 0.0), 1.0)
+        return J_c, s * s * (3.0 - 2.0 * s) * accel_and_force(x_c, tau0_c)[1]
     a_f = 0.0 if force_sensor == "delay" else math.exp(-force_bandwidth * dt)
     c = np.array([5.0, 1.0, 3.0, 5.0])
     out = {key: [] for key in ("theta1", "dtheta1", "f", "tau", "tau_applied", "measurement")}
@@ -219,6 +224,9 @@ def simulate(scheme, d_seq, dt=1e-3, gains=None, saturate=False, limit=200.0, de
                 if scheme == "sp" and predictor == "model":
                     tau0m, tam, tbm = smc_torque_parts(model_x, *ref, f_d, gains["Kp"], gains["Kf"], gains["Delta"])
                     fm = lambda: f_d + accel_and_force(model_x, tau0m)[1] / (1 + gains["Kf"])  # noqa: E731
+                    if force_decoupling:
+                        J_m, released_m = released(model_x, tau0m)
+                        tam, fm = tam - J_m * released_m, None
                     _, _, tau_m = solve_loop(model_x, np.zeros(2), tam, tbm, limit, saturate, fm)
                     model_x = rk4(model_x, tau_m, dt)
             else:
@@ -227,10 +235,8 @@ def simulate(scheme, d_seq, dt=1e-3, gains=None, saturate=False, limit=200.0, de
             xk = x.copy()
             closed = lambda: f_d + accel_and_force(xk, tau0 + d, p_true)[1] / (1 + gains["Kf"])  # noqa: E731
             if force_decoupling:  # the force τ0 causes on the model leg, weighed by the regular set's w
-                J = leg_matrices(x[0], x[1])[5]
-                s = min(max((abs(J[1]) / LINK - 0.5 * s_min) / s_min, 0.0), 1.0)
-                released = s * s * (3.0 - 2.0 * s) * accel_and_force(x, tau0)[1]
-                tau_a = tau_a - J * released
+                J, release = released(x, tau0)
+                tau_a = tau_a - J * release
                 closed = None  # the loop's affine root, found by solve_loop
         if force_sensor == "ideal":
             f, tau, tau_app = solve_loop(x, d, tau_a, tau_b, limit, saturate, closed, p_true)
@@ -244,7 +250,7 @@ def simulate(scheme, d_seq, dt=1e-3, gains=None, saturate=False, limit=200.0, de
                 s = min(max((abs(J[1]) / LINK - 0.25 * s_min) / (0.5 * s_min), 0.0), 1.0)
                 v = s * s * (3.0 - 2.0 * s)
                 fed = copy if force_samples == "regular" else f_m
-                tau_a = tau0 + J * (f_d + w * (gains["Kf"] * compared + gains["Ki"] * xi) - (released if force_decoupling else 0.0))
+                tau_a = tau0 + J * (f_d + w * (gains["Kf"] * compared + gains["Ki"] * xi) - (release if force_decoupling else 0.0))
                 tau_b = -w * gains["Kf"] * J
                 xi = xi + dt * w * (compared - fed)
             elif force_reference == "matched" and scheme != "mpc":  # τ_a = τ0 + J (f_d + K_f f̄_d) instead of τ0 + J (1 + K_f) f_d

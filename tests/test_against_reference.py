@@ -33,6 +33,10 @@ CASES += [
     ("smc", "step", {"force_sensor": "lowpass", "force_law": "integral", "force_reference": "matched",
                      "gains": {**legjax.gains_to_dict(legjax.table2_gains("smc")), "Kf": 5.0, "Ki": 300.0}}),
     ("sp", "uniform", {"predictor": "model", "force_sensor": "lowpass", "gains": {**legjax.gains_to_dict(legjax.table2_gains("sp")), "Kf": 5.0}}),
+    # The force decoupled from the motion (Config.force_decoupling), in the SMC and the model predictor's.
+    ("sp", "uniform", {"predictor": "model", "force_decoupling": True}),
+    ("sp", "uniform", {"predictor": "model", "force_sensor": "lowpass", "force_decoupling": True,
+                       "gains": {**legjax.gains_to_dict(legjax.table2_gains("sp")), "Kf": 5.0}}),
 ]
 
 
@@ -64,7 +68,7 @@ def test_rollout_matches_numpy_reference(scheme, disturbance, options):
         limit=float(params.torque_limit), delay=float(params.sensor_delay), sensor=config.sensor,
         predictor=config.predictor, leso=config.leso, order=config.order, control_delay=float(params.control_delay),
         force_sensor=config.force_sensor, force_bandwidth=float(params.force_bandwidth), force_reference=config.force_reference,
-        force_law=config.force_law, s_min=config.s_min,
+        force_law=config.force_law, s_min=config.s_min, force_decoupling=config.force_decoupling,
     )  # fmt: skip
     assert not bool(traj.diverged)
     np.testing.assert_allclose(np.asarray(traj.theta[:, 0]), expected["theta1"], rtol=0, atol=1e-9)

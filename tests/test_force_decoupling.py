@@ -1,5 +1,5 @@
 """Config.force_decoupling: the SMC's force command gives up the force that its own motion terms
-cause in the controller's model, f† −= w·n·(K_p L r1 + C L Δ e1)/(J Jᵀ)
+cause in the controller's model, f† −= w·n·(K_p L + C L) r1/(J Jᵀ)
 (`legjax.controllers.smc.motion_force`, docs/model.md, "Decoupling the force from the motion").
 
 Checked against the NumPy reference implementation, which computes the released force as the
@@ -59,7 +59,7 @@ def test_the_decoupled_paper_law_matches_the_numpy_reference_under_ideal_sensing
 @pytest.mark.parametrize("force_law", ["proportional", "integral"])
 def test_on_the_nominal_leg_the_decoupled_force_is_the_reference(force_law):
     """No disturbance, the ideal sensor, the controller's model the leg: the force the command
-    causes is f_d + (1 − w)·f_0/(1 + K_f) (MODEL.md §2's loop), so f = f_d to round-off wherever
+    causes is f_d + (1 − w)·f_0/(1 + w·K_f) (MODEL.md §2's loop; 1 + K_f for Eq. 19), so f = f_d wherever
     w = 1, from the first step on, though the start-up's position error is large (r1 ≈ −0.3 rad/s
     at t = 0 with Table 2's Δ, K_p L r1 of 3 N·m). Coupled, the same run's force error at t = 0 is
     K_p L r1 through n over 1 + K_f."""
@@ -80,7 +80,7 @@ def test_on_the_nominal_leg_the_decoupled_force_is_the_reference(force_law):
 
 
 def test_the_gradient_through_the_decoupled_law_is_the_central_differences():
-    """d/ds of ∫ e_θ1² + e_f² dt along (K_p, Δ, K_f): forward mode through the release
+    """d/ds of ∫ e_θ1² + e_f² dt along (K_p, Δ, K_f): forward and reverse mode through the release
     (K_p and Δ enter it) against central differences of the rollout."""
     config, params = legjax.configure("smc", T=1.0, force_sensor="lowpass", force_law="integral", gains=GAINS, force_decoupling=True)
     key = jax.random.PRNGKey(3)
@@ -100,6 +100,7 @@ def test_the_gradient_through_the_decoupled_law_is_the_central_differences():
     fd = (float(cost(zero + h)) - float(cost(zero - h))) / (2 * h)
     assert abs(fd) > 1e-6
     np.testing.assert_allclose(float(slope), fd, rtol=1e-6)
+    np.testing.assert_allclose(float(jax.grad(cost)(zero)), fd, rtol=1e-6)  # reverse mode, the tuner's for sp
 
 
 def test_the_decoupling_reaches_every_command_from_a_gains_file_and_its_flag(tmp_path):

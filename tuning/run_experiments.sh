@@ -17,13 +17,15 @@ tune() {  # tune OUT ARGS...: one run, its printed tables kept as OUT/heldout.tx
 # (docs/tuning.md, "The realistic world"); smc_realistic is that smc run on its own, with its own
 # held-out record (the same gains).
 tune sp_realistic --scheme sp
-tune smc_realistic --scheme smc --scenario realistic --force-sensor lowpass --force-law integral --saturation 200 \
-  --batch 8 --weights 0.25,1,1,1 --steps 50 --short-steps 35 --patience 8 --test 256 --no-adversary
+tune smc_realistic --scheme smc --scenario realistic --force-sensor lowpass --force-law integral --force-reference matched \
+  --force-samples regular --command-scaling on --force-decoupling on --saturation 200 \
+  --batch 8 --weights 0.25,1,1,1,30 --steps 50 --short-steps 35 --patience 8 --test 256 --no-adversary
 python tuning/feedback_ablation.py experiments/tuning/sp_realistic/gains.json --smc experiments/tuning/sp_realistic/smc/gains.json \
   --out experiments/tuning/sp_realistic/feedback_ablation.json
 
 # The paper's scenario (the defaults before issue 24; sp's spelled out, since its defaults changed).
 PAPER_SP=(--scenario paper --mismatch 0.2 --z0-mode absolute --force-law proportional --smith-filter off --weights 1,1,1
+          --force-reference direct --command-scaling off --force-decoupling off
           --test 16 --steps 80 --short-steps 40 --patience 15 --reference-feedforward off --inner-first off)
 for scheme in smc ladrc; do
   tune "$scheme" --scheme "$scheme"

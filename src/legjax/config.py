@@ -105,11 +105,11 @@ class Config:
       file tuned with it replays there unchanged. The torque metrics report the command before the
       scaling.
     force_decoupling: the SMC takes out of its force command the force that its own motion terms
-      cause in the controller's model: f† −= w·n·(K_p L r1 + C L Δ e1)/(J Jᵀ), n = J (I − M L Lᵀ /
+      cause in the controller's model: f† −= w·n·(K_p L + C L) r1/(J Jᵀ), n = J (I − M L Lᵀ /
       LᵀML) the force row of Eqs. (5), (8), w the regular-set weight of `inner_loop.force_weight`
-      (0 near sin θ1 = 0, where n/(J Jᵀ) grows as 1/sin θ1). Eq. (19)'s M L θ̈r, C L θ̇1 and G cause no
-      force in the model (n·M L = 0) or cancel the load, but K_p L r1 and the Coriolis part of Δ e1
-      do: without it the force error at the start-up is the position error's K_p L r1 through n,
+      (0 near sin θ1 = 0, where n/(J Jᵀ) grows as 1/sin θ1; with s_min = 0, w ≡ 1 and the division
+      is floored instead). Eq. (19)'s M L θ̈r, C L θ̇1 and G cause no force in the model (n·M L = 0)
+      or cancel the load, but K_p L r1 and C L (θ̇r − θ̇1) = C L r1 do: without it the force error at the start-up is the position error's K_p L r1 through n,
       which K_f (bounded near 10 under a sampled sensor) corrects only by 1/(1 + K_f)
       (`legjax.controllers.smc`, docs/model.md). False (the paper's): Eq. (19) as written. Schemes
       with an SMC only.

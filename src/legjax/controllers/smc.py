@@ -9,7 +9,7 @@ weight (MODEL.md §3). Near sin θ1 = 0 the measured force carries the rigid mod
 spike, which a sampled sensor hands back a step late, when J has moved on: fed back there it
 commanded torques of 10⁵ N·m (docs/model.md). K_i = 0 and w ≡ 1 is the paper's law.
 
-Eq. (19)'s motion terms are not all free of force: K_p L r1 (and the Coriolis part of Δ e1) push
+Eq. (19)'s motion terms are not all free of force: K_p L r1 and C L (θ̇r − θ̇1) = C L r1 push
 on the wall through the force row n of Eqs. (5), (8), so that at the start-up, with r1 large, the
 force error is that push divided by 1 + K_f. With Config.force_decoupling the force command gives
 it up, computed in the controller's model (`motion_force`): the dynamically consistent decoupling
@@ -46,8 +46,9 @@ def motion_force(gains: SMCGains, terms: ReducedTerms, r1: jax.Array, dtheta_r: 
     """w·n·(K_p L r1 + C L (θ̇r − θ̇1)) / (J Jᵀ): the contact force that Eq. (19)'s motion terms cause
     in the controller's model (Config.force_decoupling). The plant's force is (J Jᵀ) f = n·(τ + load)
     with n = J (I − M L Lᵀ / LᵀML) (Eqs. 5, 8); of the motion terms, n·M L θ̈r = 0 and C L θ̇1 + G
-    cancel the model's load, which leaves K_p L r1 and C L Δ e1. n/(J Jᵀ) grows as 1/sin θ1 near
-    the singularity, where w (the regular-set weight) is 0: the division is guarded there."""
+    cancel the model's load, which leaves K_p L r1 and C L (θ̇r − θ̇1) = C L r1. n/(J Jᵀ) grows as
+    1/sin θ1 near the singularity, where w (the regular-set weight) is 0 and the division is
+    guarded; with s_min = 0, w ≡ 1 and J Jᵀ is floored at 1e-12 (finite, steep within |sin θ1| ≲ 1e-6)."""
     jml = (terms.J[0] * terms.ML[0] + terms.J[1] * terms.ML[1]) / terms.M_L
     n = tuple(terms.J[j] - jml * L[j] for j in range(2))
     jjt = terms.J[0] * terms.J[0] + terms.J[1] * terms.J[1]
