@@ -129,3 +129,30 @@ def test_the_decoupling_needs_an_smc():
             legjax.Config(scheme=scheme, force_decoupling=True)
     with pytest.raises(InputError, match="force_decoupling=1 must be True or False"):
         legjax.Config(scheme="smc", force_decoupling=1)
+
+
+def test_the_gradient_through_the_gate_of_the_release_is_the_central_differences():
+    """Across the singularity (θ1 = 0 near t = 3.82 s), where the release's weight w closes and
+    n/(J Jᵀ) grows as 1/sin θ1: reverse mode through the gate and the guarded division is finite
+    and matches central differences of ∫ w_f(θ1)·e_f² + e_θ1² dt along K_p, w_f the smooth
+    regular-set weight (the force is 10⁴ N where w_f = 0)."""
+    from legjax.regular_set import smoothstep_regular
+
+    config, params = legjax.configure("smc", T=4.5, force_sensor="lowpass", force_law="integral", gains=GAINS, force_decoupling=True)
+    key = jax.random.PRNGKey(7)
+
+    @jax.jit
+    def cost(s):
+        g = params.gains
+        traj = legjax.rollout(config, params._replace(gains=g._replace(Kp=g.Kp * (1 + 0.2 * s))), key)
+        weight = smoothstep_regular(jnp.abs(jnp.sin(traj.theta[:, 0])), config.s_min)
+        return jnp.sum(weight * (traj.f_ref - traj.f) ** 2 + (traj.theta_ref[:, 0] - traj.theta[:, 0]) ** 2) * config.dt
+
+    zero = jnp.asarray(0.0)
+    traj = legjax.rollout(config, params, key)
+    assert np.min(np.abs(np.sin(np.asarray(traj.theta[:, 0])))) < 0.5 * config.s_min  # the gate shuts on the way
+    slope = float(jax.grad(cost)(zero))
+    h = 1e-4
+    fd = (float(cost(zero + h)) - float(cost(zero - h))) / (2 * h)
+    assert np.isfinite(slope) and abs(fd) > 1e-6
+    np.testing.assert_allclose(slope, fd, rtol=1e-5)
