@@ -57,7 +57,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     from legjax import mc
-    from legjax.io import atomic_path, load_gains_file, write_json
+    from legjax.io import load_gains_file, write_json, write_text
 
     gains = load_gains_file(args.gains, "sp")  # the values `mc` records in each study.json
     table = []
@@ -110,8 +110,7 @@ def main(argv=None) -> int:
         "to the cut."
     )
     lines += ["", verdict, ""]
-    with atomic_path(out / "feedback_share.md") as tmp:
-        tmp.write_text("\n".join(lines))
+    write_text(out / "feedback_share.md", "\n".join(lines))
     print("\n".join(lines))
     return 0
 

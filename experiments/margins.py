@@ -81,10 +81,9 @@ def main(argv=None) -> int:
             print(f"{name}: python -m legjax.margins exited {code}", file=sys.stderr)
             return code
         rows.append((name, json.loads((out / f"{name}.json").read_text())))
-    from legjax.io import atomic_path
+    from legjax.io import write_text
 
-    with atomic_path(out / "margins.md") as tmp:
-        tmp.write_text("Made by `python -m experiments.margins`; each row's command is in its JSON.\n\n" + margins_table(rows))
+    write_text(out / "margins.md", "Made by `python -m experiments.margins`; each row's command is in its JSON.\n\n" + margins_table(rows))
     if args.skip_boundary:
         return 0
 
@@ -118,7 +117,7 @@ DELAY_FACTORS = (0.8, 1.0, 1.2)
 def delay_error(out: Path) -> int:
     """The realistic tuned sp under a true delay of 0.8, 1.0 and 1.2 × D' (module docstring, 3)."""
     from legjax import mc
-    from legjax.io import atomic_path
+    from legjax.io import write_text
 
     out.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -144,8 +143,7 @@ def delay_error(out: Path) -> int:
             for stat in ("p50", "p95", "max"):
                 cells.append(f"{m[metric][stat]:.4g} ({m[metric][stat] / nominal[metric][stat]:.2f}×)")
         lines.append(f"| {2.0 * factor:.1f} s | {m['ise_theta1']['divergence_rate']:.0%} | " + " | ".join(cells) + " |")
-    with atomic_path(out / "delay_error.md") as tmp:
-        tmp.write_text("\n".join(lines) + "\n")
+    write_text(out / "delay_error.md", "\n".join(lines) + "\n")
     return 0
 
 

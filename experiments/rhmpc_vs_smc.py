@@ -106,7 +106,7 @@ def main(argv=None) -> int:
             print(f"python -m experiments.rhmpc_vs_smc: error: {path} does not exist (run from the repository root)", file=sys.stderr)
             return 2
     from legjax._cli import start_jax
-    from legjax.io import atomic_path, json_safe, load_gains_file, write_json
+    from legjax.io import json_safe, load_gains_file, write_json, write_text
 
     start_jax(cache=False)  # the compile column is a cold compile, not a load from the cache
     import numpy as np
@@ -171,8 +171,7 @@ def main(argv=None) -> int:
     lines += ["", f"## The QP's 25 iterations against {CONVERGED_ITERATIONS} (the tuned weights, H = 10, N_u = 3)", "",
               head, line(rows[-2]), line(converged), "",
               f"Largest difference over the seeds: θ1 {dtheta:.3g} rad, applied torque {dtau:.3g} N·m.", ""]  # fmt: skip
-    with atomic_path(out / "table.md") as tmp:
-        tmp.write_text("\n".join(lines))
+    write_text(out / "table.md", "\n".join(lines))
     print("\n".join(lines))
     return 0
 

@@ -68,10 +68,9 @@ def main(argv=None) -> int:
                 shutil.rmtree(path) if path.is_dir() else path.unlink()
         rows[name] = (json.loads(gains.read_text()), json.loads((out / f"{name}_margins.json").read_text()),
                       json.loads((study / "summary.json").read_text()))  # fmt: skip
-    from legjax.io import atomic_path
+    from legjax.io import write_text
 
-    with atomic_path(out / "robust.md") as tmp:
-        tmp.write_text(table(rows))
+    write_text(out / "robust.md", table(rows))
     print(table(rows))
     return 0
 

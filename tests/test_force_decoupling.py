@@ -8,13 +8,12 @@ nominal leg, without a disturbance and with ideal force sensing, the decoupled f
 on the regular set; by its gradient against central differences; and by its wiring.
 """
 
-import json
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 import reference_impl as ref
+from gains_files import smc_gains_file
 
 import legjax
 from legjax.checks import InputError
@@ -106,8 +105,7 @@ def test_the_gradient_through_the_decoupled_law_is_the_central_differences():
 def test_the_decoupling_reaches_every_command_from_a_gains_file_and_its_flag(tmp_path):
     from legjax import mc_args, tune_args
 
-    path = tmp_path / "gains.json"
-    path.write_text(json.dumps({"scheme": "smc", "gains": GAINS, "structure": {"force_law": "integral", "force_decoupling": True}}))
+    path = smc_gains_file(tmp_path, GAINS, {"force_law": "integral", "force_decoupling": True})
     config, _ = legjax.configure("smc", force_sensor="lowpass", gains=str(path))
     assert config.force_decoupling is True
     args = mc_args.parser().parse_args(["--scheme", "smc", "--gains", str(path), "--force-sensor", "lowpass", "--n", "2"])

@@ -8,11 +8,10 @@ One smc Config per choice: the integral force law (which drives the compared err
 lowpass sensor at 50 rad/s (a lag large enough to measure on 4 s), no disturbance.
 """
 
-import json
-
 import jax
 import numpy as np
 import pytest
+from gains_files import replayed_config
 
 import legjax
 from legjax.checks import InputError
@@ -56,12 +55,10 @@ def test_the_choice_is_checked_and_replayed_from_a_gains_file(tmp_path):
         legjax.Config("smc", force_reference="bogus")
     with pytest.raises(InputError, match="force_reference='matched' applies only to the schemes with an SMC, not 'mpc'"):
         legjax.Config("mpc", force_sensor="lowpass", force_reference="matched")
-    path = tmp_path / "gains.json"
-    path.write_text(json.dumps({"scheme": "smc", "gains": GAINS, "structure": {"force_law": "integral", "force_reference": "matched"}}))
-    config, _ = legjax.configure("smc", force_sensor="lowpass", gains=str(path))
+    structure = {"force_law": "integral", "force_reference": "matched"}
+    config = replayed_config(tmp_path, GAINS, structure)
     assert (config.force_law, config.force_reference) == ("integral", "matched")
-    config, _ = legjax.configure("smc", force_sensor="lowpass", gains=str(path), force_reference="direct")  # told otherwise
-    assert config.force_reference == "direct"
+    assert replayed_config(tmp_path, GAINS, structure, force_reference="direct").force_reference == "direct"  # told otherwise
 
 
 def test_the_force_losss_gradient_in_k_f_and_k_i_under_the_matched_reference_matches_differences():

@@ -10,12 +10,11 @@ and on the realistic scenario where feeding back every sample commanded 3·10⁵
 sample 172, with the gains shipped before the option existed).
 """
 
-import json
-
 import jax
 import numpy as np
 import pytest
 import reference_impl as ref
+from gains_files import replayed_config, smc_gains_file
 
 import legjax
 from legjax.checks import InputError
@@ -108,12 +107,10 @@ def test_regular_samples_keep_the_commands_bounded_on_the_realistic_scenario_tha
 def test_a_gains_files_structure_and_the_tuners_defaults_carry_the_choice(tmp_path):
     from legjax.tuning.options import TuneOptions
 
-    path = tmp_path / "gains.json"
-    path.write_text(json.dumps({"scheme": "smc", "gains": GAINS, "structure": {"force_law": "integral", "force_samples": "regular"}}))
-    config, _ = legjax.configure("smc", force_sensor="lowpass", gains=str(path))
+    structure = {"force_law": "integral", "force_samples": "regular"}
+    config = replayed_config(tmp_path, GAINS, structure)
     assert (config.force_law, config.force_samples) == ("integral", "regular")
-    config, _ = legjax.configure("smc", force_sensor="lowpass", gains=str(path), force_samples="all")  # told otherwise
-    assert config.force_samples == "all"
+    assert replayed_config(tmp_path, GAINS, structure, force_samples="all").force_samples == "all"  # told otherwise
     assert TuneOptions.recommended("sp").force_samples == "regular"
     # The paper's law takes every sample unless told otherwise (the recommended 'regular' is the integral law's).
     assert TuneOptions.recommended("sp", force_law="proportional").force_samples == "all"
@@ -183,9 +180,7 @@ def test_the_scaled_command_stops_the_chatter_of_the_lightest_corner_plant():
 def test_the_command_scaling_reaches_every_command_from_a_gains_file_and_its_flag(tmp_path):
     from legjax import mc_args, tune_args
 
-    path = tmp_path / "gains.json"
-    structure = {"force_law": "integral", "force_samples": "regular", "command_scaling": True}
-    path.write_text(json.dumps({"scheme": "smc", "gains": GAINS, "structure": structure}))
+    path = smc_gains_file(tmp_path, GAINS, {"force_law": "integral", "force_samples": "regular", "command_scaling": True})
     config, _ = legjax.configure("smc", force_sensor="lowpass", gains=str(path))
     assert config.command_scaling is True
     # mc records the file's structure as its flags' "on"/"off" and builds the study's Config from them.

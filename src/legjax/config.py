@@ -167,18 +167,12 @@ class Config:
     delay_adjoint: str = "transpose"
 
     def __post_init__(self):
-        one_of("scheme", self.scheme, SCHEMES)
-        one_of("disturbance", self.disturbance, DISTURBANCES)
-        one_of("predictor", self.predictor, PREDICTORS)
-        one_of("leso", self.leso, DISCRETIZATIONS)
-        one_of("smc_reference", self.smc_reference, SMC_REFERENCES)
-        one_of("force_sensor", self.force_sensor, FORCE_SENSORS)
-        one_of("outer_feedback", self.outer_feedback, OUTER_FEEDBACK)
-        one_of("z0_mode", self.z0_mode, Z0_MODES)
-        one_of("force_law", self.force_law, FORCE_LAWS)
-        one_of("force_reference", self.force_reference, FORCE_REFERENCES)
-        one_of("force_samples", self.force_samples, FORCE_SAMPLES)
-        one_of("delay_adjoint", self.delay_adjoint, DELAY_ADJOINTS)
+        choices = {"scheme": SCHEMES, "disturbance": DISTURBANCES, "predictor": PREDICTORS, "leso": DISCRETIZATIONS,
+                   "smc_reference": SMC_REFERENCES, "force_sensor": FORCE_SENSORS, "outer_feedback": OUTER_FEEDBACK, "z0_mode": Z0_MODES,
+                   "force_law": FORCE_LAWS, "force_reference": FORCE_REFERENCES, "force_samples": FORCE_SAMPLES,
+                   "delay_adjoint": DELAY_ADJOINTS}  # fmt: skip
+        for name, allowed in choices.items():
+            one_of(name, getattr(self, name), allowed)
         for name in ("sensor_errors", "load_step", "smith_filter", "sensor_delay_varies", "command_scaling",
                      "force_decoupling"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):

@@ -131,6 +131,12 @@ def json_safe(obj):
     return obj
 
 
+def write_text(path: str | os.PathLike, text: str) -> None:
+    """Write `text` to `path` through a temporary file renamed over it (`atomic_path`)."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+
+
 def write_json(path: str | os.PathLike, obj) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(obj, indent=2) + "\n")
