@@ -98,6 +98,12 @@ def solve_loop(x, d, tau_a, tau_b, limit, saturate, f_closed_form, p_true=P):
     return f, tau, np.clip(tau, -limit, limit)
 
 
+def band_weight(J, band):
+    """The smoothstep of |sin θ1| = |J_2| / l from band/2 to 3·band/2: 0 below, 1 above."""
+    s = min(max((abs(J[1]) / LINK - 0.5 * band) / band, 0.0), 1.0)
+    return s * s * (3.0 - 2.0 * s)
+
+
 def smc_torque_parts(x, ref_pos, ref_vel, ref_acc, f_d, Kp, Kf, Delta, p=P):
     """Eq. (19) split as τ = τ0 + Jᵀ f†(f); returns τ0, τ_a, τ_b."""
     th, dth, M, C, G, J = leg_matrices(x[0], x[1], p)
@@ -168,8 +174,7 @@ def simulate(scheme, d_seq, dt=1e-3, gains=None, saturate=False, limit=200.0, de
 
     def released(x_c, tau0_c):  # force_decoupling: w times the force τ0 alone causes on the model leg
         J_c = leg_matrices(x_c[0], x_c[1])[5]
-        s = min(max((abs(J_c[1]) / LINK - 0.5 * s_min) / s_min, 0.0), 1.0)
-        return J_c, s * s * (3.0 - 2.0 * s) * accel_and_force(x_c, tau0_c)[1]
+        return J_c, band_weight(J_c, s_min) * accel_and_force(x_c, tau0_c)[1]
     a_f = 0.0 if force_sensor == "delay" else math.exp(-force_bandwidth * dt)
     c = np.array([5.0, 1.0, 3.0, 5.0])
     out = {key: [] for key in ("theta1", "dtheta1", "f", "tau", "tau_applied", "measurement")}
@@ -245,10 +250,7 @@ def simulate(scheme, d_seq, dt=1e-3, gains=None, saturate=False, limit=200.0, de
             fed = f_m
             if force_law == "integral":  # τ = τ0 + J (f_d + w (K_f f_c + K_i ξ)) − w K_f J f_m
                 J = leg_matrices(x[0], x[1])[5]
-                s = min(max((abs(J[1]) / LINK - 0.5 * s_min) / s_min, 0.0), 1.0)
-                w = s * s * (3.0 - 2.0 * s)
-                s = min(max((abs(J[1]) / LINK - 0.25 * s_min) / (0.5 * s_min), 0.0), 1.0)
-                v = s * s * (3.0 - 2.0 * s)
+                w, v = band_weight(J, s_min), band_weight(J, 0.5 * s_min)
                 fed = copy if force_samples == "regular" else f_m
                 tau_a = tau0 + J * (f_d + w * (gains["Kf"] * compared + gains["Ki"] * xi) - (release if force_decoupling else 0.0))
                 tau_b = -w * gains["Kf"] * J

@@ -34,16 +34,17 @@ def _safe_divide(num: jax.Array, den: jax.Array) -> jax.Array:
     return num / jnp.where(small, jnp.where(den < 0, -_DEN_EPS, _DEN_EPS), den)
 
 
-def _force_row(terms: ReducedTerms) -> tuple:
-    """n = J P with P = I − M L Lᵀ / M_L, so that (J Jᵀ) f = n·(τ + d − C L θ̇1 − G) (Eqs. 5, 8)."""
+def force_row(terms: ReducedTerms) -> tuple[tuple, jax.Array]:
+    """(n, J Jᵀ) with n = J P, P = I − M L Lᵀ / M_L, so that (J Jᵀ) f = n·(τ + d − C L θ̇1 − G)
+    (Eqs. 5, 8): how a torque on the leg becomes contact force. Shared by the plant's force loop,
+    the SMC's decoupling (`controllers.smc.motion_force`) and the force floor."""
     jml = (terms.J[0] * terms.ML[0] + terms.J[1] * terms.ML[1]) / terms.M_L
-    return tuple(terms.J[j] - jml * L[j] for j in range(2))
+    return tuple(terms.J[j] - jml * L[j] for j in range(2)), terms.J[0] * terms.J[0] + terms.J[1] * terms.J[1]
 
 
 def _force_equation(terms: ReducedTerms, dtheta1: jax.Array, d) -> tuple:
     """(n, J Jᵀ, load) of (J Jᵀ) f = n·(τ + load), load = d − C L θ̇1 − G (Eqs. 5, 8)."""
-    n = _force_row(terms)
-    jjt = terms.J[0] * terms.J[0] + terms.J[1] * terms.J[1]
+    n, jjt = force_row(terms)
     return n, jjt, tuple(d[j] - terms.CL[j] * dtheta1 - terms.G[j] for j in range(2))
 
 

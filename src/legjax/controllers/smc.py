@@ -21,6 +21,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from legjax.force_loop import force_row
 from legjax.plant import L, ReducedTerms
 
 
@@ -49,9 +50,7 @@ def motion_force(gains: SMCGains, terms: ReducedTerms, r1: jax.Array, dtheta_r: 
     cancel the model's load, which leaves K_p L r1 and C L (θ̇r − θ̇1) = C L r1. n/(J Jᵀ) grows as
     1/sin θ1 near the singularity, where w (the regular-set weight) is 0 and the division is
     guarded; with s_min = 0, w ≡ 1 and J Jᵀ is floored at 1e-12 (finite, steep within |sin θ1| ≲ 1e-6)."""
-    jml = (terms.J[0] * terms.ML[0] + terms.J[1] * terms.ML[1]) / terms.M_L
-    n = tuple(terms.J[j] - jml * L[j] for j in range(2))
-    jjt = terms.J[0] * terms.J[0] + terms.J[1] * terms.J[1]
+    n, jjt = force_row(terms)
     dtheta1 = terms.dtheta[0]
     drive = tuple(gains.Kp[j] * L[j] * r1 + terms.CL[j] * (dtheta_r - dtheta1) for j in range(2))
     num = n[0] * drive[0] + n[1] * drive[1]
@@ -92,10 +91,10 @@ def smc_torque(
     if force_integral is not None:  # the integral law: f† = f_d + w·[K_f (f_d − f) + K_i ξ]
         w = 1.0 if force_weight is None else force_weight
         f_ff = f_d + w * (gains.Kf * (f_d if f_compared is None else f_compared) + gains.Ki * force_integral)
-        if decoupling_weight is not None:
-            f_ff = f_ff - motion_force(gains, terms, r1, dtheta_r, decoupling_weight)
-        return tuple(tau0[j] + terms.J[j] * f_ff for j in range(2)), tuple(-(w * gains.Kf) * terms.J[j] for j in range(2))
-    f_ff = (1.0 + gains.Kf) * f_d if f_compared is None else f_d + gains.Kf * f_compared
+        kf = w * gains.Kf
+    else:
+        f_ff = (1.0 + gains.Kf) * f_d if f_compared is None else f_d + gains.Kf * f_compared
+        kf = gains.Kf
     if decoupling_weight is not None:
         f_ff = f_ff - motion_force(gains, terms, r1, dtheta_r, decoupling_weight)
-    return tuple(tau0[j] + terms.J[j] * f_ff for j in range(2)), tuple(-gains.Kf * terms.J[j] for j in range(2))
+    return tuple(tau0[j] + terms.J[j] * f_ff for j in range(2)), tuple(-kf * terms.J[j] for j in range(2))

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 
 from legjax.checks import InputError
 from legjax.config import Config, Params
-from legjax.force_loop import _force_row
+from legjax.force_loop import force_row
 from legjax.plant import reduced_terms
 from legjax.reference import reference
 from legjax.regular_set import is_regular
@@ -52,8 +52,7 @@ def force_floor(config: Config, params: Params, theta1: jax.Array | None = None)
         theta1 = jax.vmap(lambda t: reference(params.reference, t).theta1)(t)
     # n and J Jᵀ depend on the configuration alone (M(θ), J(θ)), not on θ̇1.
     terms = jax.vmap(lambda x1: reduced_terms(params.plant, (x1, jnp.zeros_like(x1))))(theta1)
-    n = _force_row(terms)
-    jjt = terms.J[0] * terms.J[0] + terms.J[1] * terms.J[1]
+    n, jjt = force_row(terms)
     a = params.disturbance.amplitude
     variance = (n[0] ** 2 * a[0] ** 2 + n[1] ** 2 * a[1] ** 2) / 3.0 / jjt**2
     counted = hold_starts(config, params) & is_regular(theta1, config.s_min)
