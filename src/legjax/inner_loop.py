@@ -71,7 +71,12 @@ def force_weight(config: Config, params: Params, terms) -> jax.Array:
     """The integral force law's regular-set weight w of the controller's θ1 (|sin θ1| = |J_2|/l on
     the constraint): the force feedback and its integrator act only where the force is observable
     (MODEL.md §3, `legjax.controllers.smc`)."""
-    return smoothstep_regular(jnp.abs(terms.J[1]) / params.nominal.l, config.s_min)
+    return smoothstep_regular(_abs_sin_theta1(params, terms), config.s_min)
+
+
+def _abs_sin_theta1(params: Params, terms) -> jax.Array:
+    """|sin θ1| of the controller's θ1, as |J_2| / l on the constraint (J_2 = −l sin θ1)."""
+    return jnp.abs(terms.J[1]) / params.nominal.l
 
 
 def force_integral_update(config: Config, params: Params, terms, xi, f_ref, fed_back):
@@ -111,9 +116,7 @@ def sample_weight(config: Config, params: Params, terms) -> jax.Array:
     samples taken while that gate is shut are the ones replaced; the gate's own band (s_min) would
     also replace the samples of its opening, whose force error the feedback acts on (docs/model.md,
     "Force samples outside the regular set")."""
-    # |J_2|/l again rather than shared with force_weight: one shared value changes how reverse mode
-    # sums its two cotangents, and with it the last bits of the tuner's gradient and its run.
-    return smoothstep_regular(jnp.abs(terms.J[1]) / params.nominal.l, 0.5 * config.s_min)
+    return smoothstep_regular(_abs_sin_theta1(params, terms), 0.5 * config.s_min)
 
 
 def force_samples_update(delta, v, reading, f_ref, a):

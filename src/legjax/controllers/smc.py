@@ -88,13 +88,16 @@ def smc_torque(
     ddtheta_r = ddtheta1_d + gains.Delta * de1
     # C_1(θ1, θ̇1) θ̇r of Eq. (19) is C(θ, θ̇) L θ̇r: the Coriolis matrix at the actual velocity.
     tau0 = [terms.ML[j] * ddtheta_r + terms.CL[j] * dtheta_r + terms.G[j] + gains.Kp[j] * L[j] * r1 for j in range(2)]
+    # The release is applied in each branch, after f_ff, rather than once after both: w has three
+    # uses here, and reverse mode sums their cotangents in the order of the uses (the tuner's
+    # gradient, and its run, moved in the last bits when one return served both laws).
     if force_integral is not None:  # the integral law: f† = f_d + w·[K_f (f_d − f) + K_i ξ]
         w = 1.0 if force_weight is None else force_weight
         f_ff = f_d + w * (gains.Kf * (f_d if f_compared is None else f_compared) + gains.Ki * force_integral)
-        kf = w * gains.Kf
-    else:
-        f_ff = (1.0 + gains.Kf) * f_d if f_compared is None else f_d + gains.Kf * f_compared
-        kf = gains.Kf
+        if decoupling_weight is not None:
+            f_ff = f_ff - motion_force(gains, terms, r1, dtheta_r, decoupling_weight)
+        return tuple(tau0[j] + terms.J[j] * f_ff for j in range(2)), tuple(-(w * gains.Kf) * terms.J[j] for j in range(2))
+    f_ff = (1.0 + gains.Kf) * f_d if f_compared is None else f_d + gains.Kf * f_compared
     if decoupling_weight is not None:
         f_ff = f_ff - motion_force(gains, terms, r1, dtheta_r, decoupling_weight)
-    return tuple(tau0[j] + terms.J[j] * f_ff for j in range(2)), tuple(-kf * terms.J[j] for j in range(2))
+    return tuple(tau0[j] + terms.J[j] * f_ff for j in range(2)), tuple(-gains.Kf * terms.J[j] for j in range(2))
